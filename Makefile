@@ -1,0 +1,34 @@
+# Two entry points: `make demo` and `make test`. Both create .venv when missing.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+export MPLBACKEND := Agg
+
+.PHONY: demo test install clean
+
+$(PY):
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+
+# Stamp files re-run the install only when pyproject.toml changes.
+$(VENV)/.installed: pyproject.toml | $(PY)
+	$(PY) -m pip install --quiet -e .
+	touch $@
+
+$(VENV)/.installed-test: pyproject.toml | $(PY)
+	$(PY) -m pip install --quiet -e ".[test]"
+	touch $@ $(VENV)/.installed
+
+install: $(VENV)/.installed
+
+# The main job: every paper ROA map (Figs. 2, 3 and the r = 3/4 m LQR) into results/.
+demo: $(VENV)/.installed
+	$(VENV)/bin/jaxacrobot info --model spong
+	$(VENV)/bin/jaxacrobot info --model wheeled --r 0.625
+	$(VENV)/bin/jaxacrobot reproduce --out results
+
+test: $(VENV)/.installed-test
+	$(PY) -m pytest -q
+
+clean:
+	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,278 @@
+"""The ``jaxacrobot`` command.
+
+Every subcommand is a thin main: parse, call one library function, write its
+outputs. Bad arguments exit with status 2 and a single line on stderr naming the
+problem; no traceback reaches the user.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+__all__ = ["main", "UsageError"]
+
+
+class UsageError(Exception):
+    """A user-facing input error: printed as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, status 2 (argparse prints usage too)
+        raise UsageError(message)
+
+
+def _setup_jax() -> None:
+    # Entry points own global configuration (STYLE.md): analysis runs in float64,
+    # and on CPU every core is a JAX device so sweeps shard over all of them.
+    import os
+
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in flags and "jax" not in sys.modules:
+        n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={max(1, n)}".strip()
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+
+
+def _model_from_args(args):
+    from jaxacrobot import model
+
+    if args.model == "spong":
+        if args.r is not None:
+            raise UsageError("--r applies only to --model wheeled")
+        return model.spong()
+    r = 0.625 if args.r is None else args.r
+    try:
+        return model.wheeled(r)
+    except ValueError as err:
+        raise UsageError(f"--r: {err}") from None
+
+
+def info_report(p) -> dict:
+    """Parameters, upright linearization, open-loop poles and the Q = I, R = 1 LQR."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxacrobot import control, model
+
+    x_eq, u_eq = model.upright(p)
+    A, B = control.linearize(p, x_eq, u_eq)
+    res = control.lqr(A, B, jnp.eye(4), jnp.eye(1))
+    poles = np.asarray(jnp.linalg.eigvals(A))
+
+    def cplx(z):
+        return [[float(v.real), float(v.imag)] for v in np.sort_complex(z)]
+
+    return {
+        "params": p.to_dict(),
+        "units": p.units(),
+        "x_eq": np.asarray(x_eq).tolist(),
+        "u_eq": float(u_eq),
+        "A": np.asarray(A).tolist(),
+        "B": np.asarray(B).tolist(),
+        "open_loop_poles": cplx(poles),
+        "lqr": {
+            "Q": "identity(4)",
+            "R": 1.0,
+            "K": np.asarray(res.K).tolist(),
+            "closed_loop_poles": cplx(np.asarray(res.poles)),
+        },
+    }
+
+
+def _format_info(name: str, rep: dict) -> str:
+    import numpy as np
+
+    def mat(rows):
+        return "\n".join("    [" + "  ".join(f"{v: 12.6f}" for v in row) + "]" for row in rows)
+
+    def poles(ps):
+        return ", ".join(f"{re:.4f}{im:+.4f}j" for re, im in ps)
+
+    lines = [f"model: {name}", "parameters (SI):"]
+    for key, value in rep["params"].items():
+        lines.append(f"  {key:7s}= {value:<10g} {rep['units'][key]}")
+    lines += [
+        f"upright equilibrium: x_eq = {np.round(rep['x_eq'], 6).tolist()}, u_eq = {rep['u_eq']:g} N m",
+        "linearization, state [q1, q2, q1dot, q2dot]:",
+        "  A =", mat(rep["A"]),
+        "  B =", mat(rep["B"]),
+        f"open-loop poles: {poles(rep['open_loop_poles'])}",
+        "LQR, Q = I, R = 1 (u = u_eq - K (x - x_eq)):",
+        "  K = [" + "  ".join(f"{v:.4f}" for v in rep["lqr"]["K"][0]) + "]",
+        f"closed-loop poles: {poles(rep['lqr']['closed_loop_poles'])}",
+    ]
+    return "\n".join(lines)
+
+
+def _cmd_info(args) -> int:
+    _setup_jax()
+    p = _model_from_args(args)
+    rep = info_report(p)
+    rep = {"model": args.model, **rep}
+    if args.json:
+        print(json.dumps(rep, indent=2))
+    else:
+        print(_format_info(args.model if args.model == "spong" else f"wheeled (r = {p.r:g} m)", rep))
+    return 0
+
+
+class _Progress:
+    """A one-line progress bar on stderr (only when stderr is a terminal)."""
+
+    def __init__(self, label: str):
+        self.label = label
+        self.tty = sys.stderr.isatty()
+        self.last = -1
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.tty:
+            return
+        pct = int(100 * done / max(total, 1))
+        if pct != self.last:
+            self.last = pct
+            bar = "#" * (pct // 4)
+            sys.stderr.write(f"\r{self.label} [{bar:<25s}] {done}/{total} initial conditions decided")
+            sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.tty and self.last >= 0:
+            sys.stderr.write("\n")
+
+
+def _write_outputs(out_dir, files: dict) -> None:
+    """Write {name: bytes|callable(path)} into out_dir all-or-nothing (temp dir, then rename)."""
+    import os
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out: {out} exists and is not a directory")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".jaxacrobot-", dir=out.parent))
+    try:
+        for name, content in files.items():
+            target = tmp / name
+            if callable(content):
+                content(target)
+            else:
+                target.write_bytes(content)
+        out.mkdir(exist_ok=True)
+        for name in files:
+            os.replace(tmp / name, out / name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _load_config(path):
+    from jaxacrobot.config import ConfigError, load_roa_config
+
+    try:
+        return load_roa_config(path)
+    except ConfigError as err:
+        raise UsageError(str(err)) from None
+
+
+def _run_one(cfg, out_dir, label: str) -> dict:
+    from jaxacrobot.config import to_toml
+    from jaxacrobot.roa import plot_map, run_roa
+
+    bar = _Progress(label)
+    try:
+        doc = run_roa(cfg, progress=bar)
+    finally:
+        bar.close()
+    _write_outputs(out_dir, {
+        "roa.json": (json.dumps(doc, indent=1) + "\n").encode(),
+        "roa.png": lambda path: plot_map(doc, path),
+        "config.toml": to_toml(cfg).encode(),
+    })
+    return doc
+
+
+def _summary(doc: dict) -> str:
+    return (f"{doc['name'] or 'roa'}: {doc['count']}/{doc['total']} converged "
+            f"({doc['sweep_s']:.2f} s sweep, {doc['devices']} device(s))")
+
+
+def _cmd_roa(args) -> int:
+    _setup_jax()
+    cfg = _load_config(args.config)
+    doc = _run_one(cfg, args.out, f"roa {cfg.name or args.config}")
+    print(_summary(doc))
+    return 0
+
+
+def paper_configs_dir():
+    """experiments/configs of the source tree this package runs from (editable install)."""
+    from pathlib import Path
+
+    return Path(__file__).resolve().parents[1] / "experiments" / "configs"
+
+
+PAPER_CONFIGS = ("fig2_spong_lqr", "fig2_xin_kaneda", "fig3_wheel_r0.625", "fig3_wheel_r0.6875", "wheel_r0.75_lqr")
+
+
+def _cmd_reproduce(args) -> int:
+    from pathlib import Path
+
+    _setup_jax()
+    cdir = Path(args.configs) if args.configs else paper_configs_dir()
+    paths = [cdir / f"{name}.toml" for name in PAPER_CONFIGS]
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        raise UsageError(f"--configs: missing {', '.join(missing)}")
+    cfgs = [(p.stem, _load_config(p)) for p in paths]  # all validated before any run
+    rows = []
+    for stem, cfg in cfgs:
+        doc = _run_one(cfg, Path(args.out) / stem, f"reproduce {stem}")
+        print(_summary(doc), flush=True)
+        rows.append({"config": stem, "count": doc["count"], "total": doc["total"], "sweep_s": doc["sweep_s"]})
+    _write_outputs(args.out, {"summary.json": (json.dumps(rows, indent=1) + "\n").encode()})
+    return 0
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    from jaxacrobot import __version__
+
+    parser = _Parser(prog="jaxacrobot", description="Balance control of the (wheeled) Acrobot in JAX.")
+    parser.add_argument("--version", action="version", version=f"jaxacrobot {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    info = sub.add_parser("info", help="parameters, upright linearization and LQR gain of a model")
+    info.add_argument("--model", choices=["spong", "wheeled"], required=True, help="model preset")
+    info.add_argument("--r", type=float, default=None, help="wheel radius in m (wheeled only; default 0.625)")
+    info.add_argument("--json", action="store_true", help="print JSON instead of text")
+    info.set_defaults(func=_cmd_info)
+
+    roa = sub.add_parser("roa", help="region-of-attraction map of one config")
+    roa.add_argument("config", help="experiment config (TOML)")
+    roa.add_argument("--out", required=True, help="output directory: roa.json, roa.png, config.toml")
+    roa.set_defaults(func=_cmd_roa)
+
+    rep = sub.add_parser("reproduce", help="every paper ROA map (Figs. 2, 3 and the r = 3/4 m LQR)")
+    rep.add_argument("--out", required=True, help="output directory, one folder per config")
+    rep.add_argument("--configs", default=None, help="folder of the paper configs (default: experiments/configs)")
+    rep.set_defaults(func=_cmd_reproduce)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    parser = _build_parser()
+    try:
+        args = parser.parse_args(argv)
+        return args.func(args)
+    except UsageError as err:
+        print(f"jaxacrobot: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

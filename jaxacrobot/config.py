@@ -1,0 +1,292 @@
+"""Experiment configs: TOML -> frozen dataclasses, and back.
+
+Unknown keys, wrong types, a gain of the wrong length and non-positive steps or
+horizons are errors (:class:`ConfigError`, a ``ValueError``) whose message
+starts with the offending key, e.g. ``controller.K: expected 4 numbers, got 3``.
+
+Schema of an ROA experiment (every section but ``[model]`` and
+``[controller]`` is optional)::
+
+    name = "fig3_wheel_r0.625"        # optional label
+    [model]            # preset = "spong" | "wheeled"; any AcrobotParams field may follow
+    preset = "wheeled"
+    r = 0.625
+    [controller]       # kind = "state_feedback" (K = [...]) or "lqr" (Q = [diag...] or [[...]], R = ...)
+    kind = "state_feedback"
+    K = [196.9, 147.8, 119.4, 70.4]
+    [grid]             # [start, stop, step] in degrees, offsets from the set point, stop inclusive
+    q1_deg = [-180, 180, 10]
+    q2_deg = [-180, 180, 10]
+    [criteria]
+    horizon_s = 20.0
+    tolerance_deg = 5.0
+    limit_deg = 720.0
+    [sim]
+    dt = 0.0005        # RK4 step (s)
+    devices = 0        # 0 = all devices
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+__all__ = ["ConfigError", "ModelConfig", "ControllerConfig", "GridConfig", "CriteriaConfig",
+           "SimConfig", "RoaConfig", "load_roa_config", "parse_roa_config", "to_toml", "DEFAULT_DT"]
+
+# Chosen so that every paper map equals, cell for cell, the map at a quarter of
+# the step (tests/test_roa.py proves it; README "Step size").
+DEFAULT_DT = 0.0005
+
+
+class ConfigError(ValueError):
+    """A bad experiment config; the message starts with the offending key."""
+
+
+_PRESETS = ("spong", "wheeled")
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    preset: str
+    overrides: tuple[tuple[str, float], ...] = ()
+
+    def build(self):
+        from jaxacrobot import model
+
+        kw = dict(self.overrides)
+        try:
+            if self.preset == "spong":
+                return model.spong(**kw)
+            if "r" not in kw:
+                raise ConfigError("model.r: the wheeled preset needs a radius r (m)")
+            r = kw.pop("r")
+            return model.wheeled(r, **kw)
+        except ConfigError:
+            raise
+        except ValueError as err:  # AcrobotParams.<field>: ...
+            msg = str(err).replace("AcrobotParams.", "model.")
+            raise ConfigError(msg) from None
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerConfig:
+    kind: str
+    K: tuple[float, ...] | None = None
+    Q: tuple[tuple[float, ...], ...] | None = None
+    R: float | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class GridConfig:
+    q1_deg: tuple[float, float, float] = (-180.0, 180.0, 10.0)
+    q2_deg: tuple[float, float, float] = (-180.0, 180.0, 10.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class CriteriaConfig:
+    horizon_s: float = 20.0
+    tolerance_deg: float = 5.0
+    limit_deg: float = 720.0
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    dt: float = DEFAULT_DT
+    devices: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class RoaConfig:
+    model: ModelConfig
+    controller: ControllerConfig
+    grid: GridConfig = GridConfig()
+    criteria: CriteriaConfig = CriteriaConfig()
+    sim: SimConfig = SimConfig()
+    name: str = ""
+
+
+def _number(key: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ConfigError(f"{key}: expected a number, got {v!r}")
+    if not math.isfinite(v):
+        raise ConfigError(f"{key}: must be finite, got {v!r}")
+    return float(v)
+
+
+def _positive(key: str, v: Any) -> float:
+    x = _number(key, v)
+    if x <= 0:
+        raise ConfigError(f"{key}: must be > 0, got {v!r}")
+    return x
+
+
+def _numbers(key: str, v: Any, n: int | None = None) -> tuple[float, ...]:
+    if not isinstance(v, list):
+        raise ConfigError(f"{key}: expected a list of numbers, got {v!r}")
+    if n is not None and len(v) != n:
+        raise ConfigError(f"{key}: expected {n} numbers, got {len(v)}")
+    return tuple(_number(f"{key}[{i}]", x) for i, x in enumerate(v))
+
+
+def _table(key: str, v: Any) -> dict:
+    if not isinstance(v, dict):
+        raise ConfigError(f"{key}: expected a table [{key}], got {v!r}")
+    return v
+
+
+def _check_keys(section: str, table: dict, allowed) -> None:
+    for k in table:
+        if k not in allowed:
+            raise ConfigError(f"{section}.{k}: unknown key (allowed: {', '.join(sorted(allowed))})" if section
+                              else f"{k}: unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def _parse_model(t: dict) -> ModelConfig:
+    from jaxacrobot.model.params import AcrobotParams
+
+    fields = [f.name for f in dataclasses.fields(AcrobotParams)]
+    _check_keys("model", t, ["preset", *fields])
+    preset = t.get("preset")
+    if preset not in _PRESETS:
+        raise ConfigError(f"model.preset: expected one of {', '.join(_PRESETS)}, got {preset!r}")
+    overrides = tuple((k, _number(f"model.{k}", v)) for k, v in t.items() if k != "preset")
+    cfg = ModelConfig(preset, overrides)
+    cfg.build()  # validates values, naming the field
+    return cfg
+
+
+def _parse_controller(t: dict, n: int = 4) -> ControllerConfig:
+    kind = t.get("kind")
+    if kind == "state_feedback":
+        _check_keys("controller", t, ["kind", "K"])
+        if "K" not in t:
+            raise ConfigError("controller.K: required for kind = \"state_feedback\"")
+        return ControllerConfig(kind, K=_numbers("controller.K", t["K"], n))
+    if kind == "lqr":
+        _check_keys("controller", t, ["kind", "Q", "R"])
+        Q = t.get("Q", [1.0] * n)
+        if isinstance(Q, list) and Q and all(isinstance(row, list) for row in Q):
+            if len(Q) != n:
+                raise ConfigError(f"controller.Q: expected {n} rows, got {len(Q)}")
+            rows = tuple(_numbers(f"controller.Q[{i}]", row, n) for i, row in enumerate(Q))
+        else:
+            diag = _numbers("controller.Q", Q, n)
+            rows = tuple(tuple(d if i == j else 0.0 for j in range(n)) for i, d in enumerate(diag))
+        R = _positive("controller.R", t.get("R", 1.0))
+        return ControllerConfig(kind, Q=rows, R=R)
+    raise ConfigError(f"controller.kind: expected \"state_feedback\" or \"lqr\", got {kind!r}")
+
+
+def _parse_grid(t: dict) -> GridConfig:
+    from jaxacrobot.roa.grid import offsets_deg
+
+    _check_keys("grid", t, ["q1_deg", "q2_deg"])
+    out = {}
+    for k in ("q1_deg", "q2_deg"):
+        v = _numbers(f"grid.{k}", t.get(k, [-180, 180, 10]), 3)
+        try:
+            offsets_deg(v, f"grid.{k}")
+        except ValueError as err:
+            raise ConfigError(str(err)) from None
+        out[k] = v
+    return GridConfig(**out)
+
+
+def _parse_criteria(t: dict) -> CriteriaConfig:
+    names = [f.name for f in dataclasses.fields(CriteriaConfig)]
+    _check_keys("criteria", t, names)
+    c = CriteriaConfig(**{k: _positive(f"criteria.{k}", v) for k, v in t.items()})
+    if c.limit_deg <= c.tolerance_deg:
+        raise ConfigError("criteria.limit_deg: must exceed criteria.tolerance_deg")
+    return c
+
+
+def _parse_sim(t: dict, horizon_s: float) -> SimConfig:
+    _check_keys("sim", t, ["dt", "devices"])
+    dt = _positive("sim.dt", t.get("dt", DEFAULT_DT))
+    steps = round(horizon_s / dt)
+    if abs(steps * dt - horizon_s) > 1e-9 * horizon_s:
+        raise ConfigError(f"sim.dt: the horizon {horizon_s:g} s is not a whole number of {dt:g} s steps")
+    devices = t.get("devices", 0)
+    if isinstance(devices, bool) or not isinstance(devices, int) or devices < 0:
+        raise ConfigError(f"sim.devices: expected an integer >= 0 (0 = all), got {devices!r}")
+    return SimConfig(dt, devices)
+
+
+def parse_roa_config(doc: dict) -> RoaConfig:
+    """Validate a parsed TOML document into an :class:`RoaConfig`."""
+    _check_keys("", doc, ["name", "model", "controller", "grid", "criteria", "sim"])
+    for required in ("model", "controller"):
+        if required not in doc:
+            raise ConfigError(f"{required}: missing section [{required}]")
+    name = doc.get("name", "")
+    if not isinstance(name, str):
+        raise ConfigError(f"name: expected a string, got {name!r}")
+    criteria = _parse_criteria(_table("criteria", doc.get("criteria", {})))
+    return RoaConfig(
+        model=_parse_model(_table("model", doc["model"])),
+        controller=_parse_controller(_table("controller", doc["controller"])),
+        grid=_parse_grid(_table("grid", doc.get("grid", {}))),
+        criteria=criteria,
+        sim=_parse_sim(_table("sim", doc.get("sim", {})), criteria.horizon_s),
+        name=name,
+    )
+
+
+def load_roa_config(path) -> RoaConfig:
+    """Read and validate an ROA config file.
+
+    Raises:
+        ConfigError: unreadable file, bad TOML, or a bad key/value (named).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read ({err.strerror})") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: invalid TOML ({err})") from None
+    return parse_roa_config(doc)
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} as TOML")
+
+
+def to_toml(cfg: RoaConfig) -> str:
+    """The resolved config (every default written out) as TOML text."""
+    model = {"preset": cfg.model.preset, **dict(cfg.model.overrides)}
+    ctrl = {"kind": cfg.controller.kind}
+    if cfg.controller.kind == "state_feedback":
+        ctrl["K"] = list(cfg.controller.K)
+    else:
+        ctrl["Q"] = [list(r) for r in cfg.controller.Q]
+        ctrl["R"] = cfg.controller.R
+    sections = {
+        "model": model,
+        "controller": ctrl,
+        "grid": dataclasses.asdict(cfg.grid),
+        "criteria": dataclasses.asdict(cfg.criteria),
+        "sim": dataclasses.asdict(cfg.sim),
+    }
+    lines = [f"name = {_toml_value(cfg.name)}"]
+    for sec, table in sections.items():
+        lines.append(f"\n[{sec}]")
+        lines += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,85 @@
+"""Grids of initial conditions for region-of-attraction maps.
+
+Grids are offsets from the set point in degrees, both ends inclusive
+(DESIGN.md): ``(-180, 180, 10)`` gives 37 values, a 37 x 37 = 1369-point map
+indexed ``[q1 offset, q2 offset]``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = ["GridSpec", "Grid", "offsets_deg", "make_grid"]
+
+
+class GridSpec(NamedTuple):
+    """``[start, stop, step]`` in degrees for each axis, stop inclusive."""
+
+    q1_deg: tuple[float, float, float] = (-180.0, 180.0, 10.0)
+    q2_deg: tuple[float, float, float] = (-180.0, 180.0, 10.0)
+
+
+class Grid(NamedTuple):
+    """A zero-velocity grid of initial conditions.
+
+    Attributes:
+        x0: (N, n) initial plant states, N = len(q1_offsets_deg) * len(q2_offsets_deg),
+            row-major in ``[q1 offset, q2 offset]``.
+        q1_offsets_deg: (n1,) offsets of q1 from the set point (deg).
+        q2_offsets_deg: (n2,) offsets of q2 (deg).
+    """
+
+    x0: np.ndarray
+    q1_offsets_deg: np.ndarray
+    q2_offsets_deg: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (len(self.q1_offsets_deg), len(self.q2_offsets_deg))
+
+
+def offsets_deg(spec, name: str = "range") -> np.ndarray:
+    """Inclusive ``[start, stop, step]`` range in degrees.
+
+    Raises:
+        ValueError: naming ``name`` if the step is not positive, stop < start,
+            or the range does not land on stop within rounding.
+    """
+    try:
+        start, stop, step = (float(v) for v in spec)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected [start, stop, step] in degrees, got {spec!r}") from None
+    if not all(np.isfinite([start, stop, step])):
+        raise ValueError(f"{name}: values must be finite, got {spec!r}")
+    if step <= 0:
+        raise ValueError(f"{name}: step must be > 0, got {step:g}")
+    if stop < start:
+        raise ValueError(f"{name}: stop ({stop:g}) is below start ({start:g})")
+    n = (stop - start) / step
+    if abs(n - round(n)) > 1e-9 * max(1.0, abs(n)):
+        raise ValueError(f"{name}: (stop - start) = {stop - start:g} is not a multiple of step {step:g}")
+    return start + step * np.arange(int(round(n)) + 1)
+
+
+def make_grid(x_eq, spec: GridSpec = GridSpec()) -> Grid:
+    """Zero-velocity initial conditions around a set point.
+
+    Args:
+        x_eq: (n,) set point; q1 and q2 are offset, every other state keeps its
+            set-point value (zero velocities; the equilibrium torque on 5-state plants).
+        spec: the two ranges.
+
+    Returns:
+        The grid, rows = q1 offsets, columns = q2 offsets.
+    """
+    x_eq = np.asarray(x_eq, dtype=float)
+    d1 = offsets_deg(spec.q1_deg, "grid.q1_deg")
+    d2 = offsets_deg(spec.q2_deg, "grid.q2_deg")
+    g1, g2 = np.meshgrid(np.deg2rad(d1), np.deg2rad(d2), indexing="ij")
+    x0 = np.tile(x_eq, (g1.size, 1))
+    x0[:, 0] += g1.ravel()
+    x0[:, 1] += g2.ravel()
+    x0[:, 2:4] = 0.0
+    return Grid(x0, d1, d2)

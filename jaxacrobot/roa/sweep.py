@@ -1,0 +1,314 @@
+"""The vmapped, sharded region-of-attraction sweep.
+
+Each initial condition is simulated with fixed-step RK4 on the closed loop
+(plant + controller state) and classified by the paper's criteria (Sec. II):
+
+* converged: link 1 within ``tolerance_deg`` of its set point at ``horizon_s``;
+* diverged: ``|q1 - q1*|`` beyond ``limit_deg`` at any step (no angle
+  wrapping), or any non-finite state;
+* otherwise: neither (still outside the tolerance at the horizon).
+
+Initial conditions are retired as soon as their outcome is certain and never
+sooner: on divergence, or on entering a sublevel set of the closed-loop
+Lyapunov function verified invariant for the integrator's step map and
+contained in the tolerance band (:mod:`jaxacrobot.roa.certificate`). The map is
+therefore identical to the full-horizon run (tests prove it on the paper's
+configurations).
+
+Work is organised as a queue per device: a fixed number of slots is integrated
+in lock-step; every ``chunk`` steps the slots whose outcome is decided write
+their result and take the next pending initial condition. Shapes stay static,
+so one compiled program serves a whole map. The initial-condition axis is
+sharded over a :class:`jax.sharding.Mesh` of all devices with ``shard_map``;
+each device runs its own queue.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from jaxacrobot.control.controllers import closed_loop
+from jaxacrobot.sim.integrate import rk4_step
+
+__all__ = ["Criteria", "SweepResult", "sweep", "STATUS"]
+
+# Outcome codes stored per initial condition.
+_PENDING, _CONVERGED, _DIVERGED, _NOT_CONVERGED, _CERTIFIED = 0, 1, 2, 3, 4
+STATUS = {
+    _CONVERGED: "converged at the horizon",
+    _DIVERGED: "diverged",
+    _NOT_CONVERGED: "outside the tolerance at the horizon",
+    _CERTIFIED: "converged (certified by the Lyapunov sublevel set)",
+}
+
+
+class Criteria(NamedTuple):
+    """The paper's ROA criteria (Sec. II).
+
+    Attributes:
+        horizon_s: simulated time (s).
+        tolerance_deg: link 1 within this of its set point at the horizon (deg).
+        limit_deg: ``|q1 - q1*|`` may never exceed this (deg).
+    """
+
+    horizon_s: float = 20.0
+    tolerance_deg: float = 5.0
+    limit_deg: float = 720.0
+
+    def validate(self) -> "Criteria":
+        for name in self._fields:
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"criteria.{name}: must be a finite number > 0, got {v!r}")
+        if self.limit_deg <= self.tolerance_deg:
+            raise ValueError("criteria.limit_deg: must exceed criteria.tolerance_deg")
+        return self
+
+
+class SweepResult(NamedTuple):
+    """Per-initial-condition outcome of a sweep (all arrays (N,), numpy).
+
+    Attributes:
+        converged: link 1 within the tolerance at the horizon.
+        diverged: beyond the limit or non-finite at some step.
+        certified: decided early by the Lyapunov certificate (subset of converged).
+        decided_s: simulated time at which the outcome became certain (s).
+        elapsed_s: wall-clock time of the sweep (s).
+        devices: number of devices the sweep was sharded over.
+    """
+
+    converged: np.ndarray
+    diverged: np.ndarray
+    certified: np.ndarray
+    decided_s: np.ndarray
+    elapsed_s: float
+    devices: int
+
+    @property
+    def count(self) -> int:
+        return int(np.sum(self.converged))
+
+
+_progress_sink = None  # set by sweep() for the duration of a call with progress
+
+
+def _report(shard, done, total):
+    if _progress_sink is not None:
+        _progress_sink(int(shard), int(done), int(total))
+
+
+def _queue_sweep(plant, n_plant, steps, chunk, slots, report, sharded, params, controller, x0s, xi_eq, P, level, q1_star, dt,
+                 tol, lim):
+    """Run one device's work queue. Returns (status int8 (N,), decided_step int32 (N,))."""
+    n_ic = x0s.shape[0]
+    F = closed_loop(lambda x, u: plant(params, x, u), controller, n_plant)
+    # structure of arrays: states are (n_xi, slots), every op is elementwise over slots
+    xi0s = jnp.concatenate([x0s.T, controller.initial_state(x0s.T)], axis=0)
+    step_all = lambda xi: rk4_step(lambda s, _: F(s), xi, None, dt)
+
+    def load(idx):
+        return xi0s[:, jnp.minimum(idx, n_ic - 1)]
+
+    never = jnp.iinfo(jnp.int32).max
+
+    def advance(carry, k):
+        xi, first, base = carry
+        xi = step_all(xi)
+        # "beyond the limit at any step": NaN compares False, so test the complement
+        out = ~(jnp.abs(xi[0] - q1_star) <= lim)
+        first = jnp.where((first == never) & out, base + k + 1, first)
+        return (xi, first, base), None
+
+    def body(state):
+        xi, count, first, idx, ptr, status, decided = state
+        # chunk divides the horizon and slots start on chunk boundaries, so
+        # every slot reaches the horizon exactly at a chunk end: no per-step masks
+        (xi, first, _), _ = jax.lax.scan(advance, (xi, first, count), jnp.arange(chunk, dtype=jnp.int32))
+        count = count + jnp.int32(chunk)
+        d = xi - xi_eq[:, None]
+        inside = jnp.einsum("ib,ij,jb->b", d, P, d) <= level
+        diverged = (first != never) | ~jnp.all(jnp.isfinite(xi), axis=0)
+        at_end = count >= steps
+        ok_end = jnp.abs(xi[0] - q1_star) <= tol
+        code = jnp.where(diverged, _DIVERGED,
+               jnp.where(inside, _CERTIFIED,
+               jnp.where(at_end, jnp.where(ok_end, _CONVERGED, _NOT_CONVERGED), _PENDING))).astype(jnp.int8)
+        retired = (code != _PENDING) & (idx < n_ic)
+        target = jnp.where(retired, idx, n_ic)  # out of range -> dropped
+        status = status.at[target].set(code, mode="drop")
+        decided = decided.at[target].set(jnp.minimum(first, count), mode="drop")
+        # refill retired slots with the next pending initial conditions
+        rank = jnp.cumsum(retired) - 1
+        new_idx = jnp.where(retired, ptr + rank, idx)
+        ptr = ptr + jnp.sum(retired)
+        xi = jnp.where(retired[None, :], load(new_idx), xi)
+        count = jnp.where(retired, 0, count)
+        first = jnp.where(retired, never, first)
+        if report:
+            shard = jax.lax.axis_index("ic") if sharded else 0
+            jax.debug.callback(_report, shard, jnp.sum(status != _PENDING), n_ic)
+        return xi, count, first, new_idx, ptr, status, decided
+
+    def cond(state):
+        return jnp.any(state[3] < n_ic)
+
+    idx0 = jnp.arange(slots)
+    state0 = (
+        load(idx0),
+        jnp.zeros(slots, jnp.int32),
+        jnp.full(slots, never, jnp.int32),
+        idx0,
+        jnp.asarray(slots),
+        jnp.zeros(n_ic, jnp.int8),
+        jnp.zeros(n_ic, jnp.int32),
+    )
+    out = jax.lax.while_loop(cond, body, state0)
+    return out[5], out[6]
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled(plant, n_plant, steps, chunk, slots, n_dev, report):
+    fn = functools.partial(_queue_sweep, plant, n_plant, steps, chunk, slots, report, n_dev > 1)
+    if n_dev == 1:
+        return jax.jit(fn)
+    mesh = Mesh(np.array(jax.devices()[:n_dev]), ("ic",))
+    ic, rep = PartitionSpec("ic"), PartitionSpec()
+    sharded = jax.shard_map(
+        fn, mesh=mesh,
+        in_specs=(rep, rep, ic, rep, rep, rep, rep, rep, rep, rep),
+        out_specs=(ic, ic), check_vma=False,
+    )
+    return jax.jit(sharded)
+
+
+def sweep(
+    plant: Callable,
+    params,
+    controller,
+    x0s,
+    *,
+    dt: float,
+    criteria: Criteria = Criteria(),
+    certificate=None,
+    devices: int | None = None,
+    slots: int | None = None,
+    chunk: int = 50,
+    progress: Callable[[int, int], None] | None = None,
+) -> SweepResult:
+    """Classify a batch of initial conditions by the paper's criteria.
+
+    Args:
+        plant: ``plant(params, x, u) -> xdot`` (e.g. :func:`jaxacrobot.model.dynamics`);
+            a module-level function, so repeated sweeps reuse the compiled program.
+        params: plant parameters (a pytree; traced, so changing them does not recompile).
+        controller: a controller of :mod:`jaxacrobot.control.controllers`; its
+            ``x_eq[0]`` is the set point ``q1*`` of the criteria.
+        x0s: (N, n) initial plant states (any velocities).
+        dt: RK4 step (s).
+        criteria: horizon, tolerance and limit.
+        certificate: a :class:`jaxacrobot.roa.certificate.Certificate` for early
+            retirement of converged runs, or None for none (divergence still retires).
+        devices: devices to shard over (default: all).
+        slots: trajectories integrated in lock-step per device (default: scaled to N).
+        chunk: at most this many steps between retirements (the largest divisor
+            of the horizon's step count not above it is used).
+        progress: optional ``progress(done, total)`` called from the host as
+            initial conditions are decided.
+
+    Returns:
+        A :class:`SweepResult`.
+    """
+    criteria = Criteria(*criteria).validate()
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt: must be a finite number > 0, got {dt!r}")
+    x0s = np.asarray(x0s, dtype=float)
+    if x0s.ndim != 2 or x0s.shape[0] == 0:
+        raise ValueError(f"x0s: expected a non-empty (N, n) array, got shape {x0s.shape}")
+    if not np.all(np.isfinite(x0s)):
+        raise ValueError("x0s: initial conditions must be finite")
+    n_ic, n_plant = x0s.shape
+    n_dev = len(jax.devices()) if devices is None else int(devices)
+    if not 1 <= n_dev <= len(jax.devices()):
+        raise ValueError(f"devices: must be in 1..{len(jax.devices())}, got {devices!r}")
+    steps = int(round(criteria.horizon_s / dt))
+    if abs(steps * dt - criteria.horizon_s) > 1e-9 * criteria.horizon_s:
+        raise ValueError(f"dt: the horizon {criteria.horizon_s:g} s is not a whole number of steps of {dt:g} s")
+
+    chunk = max(k for k in range(1, max(1, int(chunk)) + 1) if steps % k == 0)
+    per_dev = -(-n_ic // n_dev)
+    if slots is None:
+        slots = int(min(per_dev, max(64, 8 * math.ceil(per_dev / 32))))
+    slots = int(min(max(1, slots), per_dev))
+    pad = per_dev * n_dev - n_ic
+    # padding repeats the set point: decided at once, and dropped below
+    x_pad = np.tile(_plant_eq(x0s, np.asarray(controller.x_eq, dtype=float)), (pad, 1))
+    x_all = np.concatenate([x0s, x_pad], axis=0)
+
+    n_xi = n_plant + controller.state_size
+    if certificate is None:
+        P, level, xi_eq = np.zeros((n_xi, n_xi)), -1.0, np.zeros(n_xi)
+    else:
+        P, level, xi_eq = certificate.P, certificate.level, certificate.xi_eq
+        if np.shape(P) != (n_xi, n_xi):
+            raise ValueError(f"certificate: P has shape {np.shape(P)}, expected ({n_xi}, {n_xi})")
+
+    fn = _compiled(plant, n_plant, steps, int(chunk), slots, n_dev, progress is not None)
+    args = (params, controller, _shard(x_all, n_dev), jnp.asarray(xi_eq), jnp.asarray(P),
+            jnp.asarray(level), jnp.asarray(float(controller.x_eq[0])), jnp.asarray(dt),
+            jnp.asarray(math.radians(criteria.tolerance_deg)), jnp.asarray(math.radians(criteria.limit_deg)))
+    global _progress_sink
+    if progress is not None:
+        done_by_shard = {}
+
+        def _progress_sink(shard, done, _total):
+            done_by_shard[shard] = done
+            progress(min(n_ic, sum(done_by_shard.values())), n_ic)
+
+    t0 = time.perf_counter()
+    try:
+        status, decided = fn(*args)
+        status, decided = np.asarray(_gather(status))[:n_ic], np.asarray(_gather(decided))[:n_ic]
+    finally:
+        _progress_sink = None
+    elapsed = time.perf_counter() - t0
+    return SweepResult(
+        converged=(status == _CONVERGED) | (status == _CERTIFIED),
+        diverged=status == _DIVERGED,
+        certified=status == _CERTIFIED,
+        decided_s=decided * dt,
+        elapsed_s=elapsed,
+        devices=n_dev,
+    )
+
+
+def _plant_eq(x0s, x_eq_measured):
+    """A plant state at the controller's set point (unmeasured states from x0s[0])."""
+    x = np.array(x0s[0], dtype=float)
+    x[: len(x_eq_measured)] = x_eq_measured
+    return x
+
+
+def _shard(x, n_dev):
+    if n_dev == 1:
+        return jnp.asarray(x)
+    mesh = Mesh(np.array(jax.devices()[:n_dev]), ("ic",))
+    sharding = NamedSharding(mesh, PartitionSpec("ic"))
+    # make_array_from_callback also works across hosts under jax.distributed:
+    # each process fills only the shards it can address.
+    return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+
+def _gather(a):
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        return multihost_utils.process_allgather(a, tiled=True)
+    return a

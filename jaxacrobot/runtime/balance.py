@@ -1,0 +1,338 @@
+"""The balance runtime: one sensor frame in, one bounded actuator command out.
+
+Per step (all on plain Python floats; the dynamic controller uses one preallocated
+matrix-vector product):
+
+1. Safety checks on the frame (finite, time increasing by at most ``max_frame_age_s``, angles
+   and pressures within limits). Any failure latches the safe state in the same step.
+2. Joint rates by filtered differencing: the finite difference ``(q - q_prev) / dt`` (the mean
+   rate over the interval) through a first-order low-pass of corner ``cutoff_hz``, discretized
+   exactly for the frame's own ``dt``: ``v <- exp(-w dt) v + (1 - exp(-w dt)) (q - q_prev) / dt``
+   with ``w = 2 pi cutoff_hz``. The first frame after a reset has rate estimates 0.
+3. Controller on ``y = x_hat - x_eq``: ``torque = u_eq - K y`` (state feedback) or
+   ``du = Cd xk + Dd y``, ``xk <- Ad xk + Bd y``, ``torque = u_eq + du`` (dynamic).
+4. Torque saturation to ``[-torque_max, torque_max]``.
+5. Pneumatic mode: desired piston force ``F_d = torque / J(q2)`` and the feedback-linearizing
+   force law (paper eq. 11, corrected),
+   ``u = kg(x) [ -(kp/k1) (F - F_d) + kv (k/k1) (P1 V1dot A1 / V1 - P2 V2dot A2 / V2) ]``,
+   ``kg = V1 V2 / (A1 V2 + A2 V1)``, ``k1 = k R_gas T c1``, saturated to ``[-valve_max,
+   valve_max]``. Torque mode: valve 0.
+6. Overrun check: a step whose wall time exceeds ``max_step_s`` returns the safe command.
+
+The safe state (valve ``valve_safe``, torque 0, ``Command.safe`` True) is latched until
+:meth:`BalanceRuntime.reset`. ``step`` never raises and never returns a non-finite or
+out-of-limits command.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from ._types import Command, Reason, SensorFrame, Telemetry
+from .artifact import Artifact, LinearController, load_artifact
+
+_new = tuple.__new__  # builds a NamedTuple without the Python-level __new__ (hot path)
+_OK = Reason.OK
+_INF = math.inf
+_NAN = math.nan
+
+
+class BalanceRuntime:
+    """Runs a controller artifact step by step.
+
+    Args:
+        artifact: a validated :class:`~jaxacrobot.runtime.artifact.Artifact`.
+        clock: monotonic clock (s) used to time each step against ``limits.max_step_s``;
+            ``time.perf_counter`` unless a test injects one.
+
+    Example:
+        >>> rt = BalanceRuntime.from_file("controller.json")  # doctest: +SKIP
+        >>> cmd = rt.step(SensorFrame(t, q1, q2, p1, p2))  # doctest: +SKIP
+    """
+
+    __slots__ = (
+        "_artifact", "_clock", "_pneumatic", "_linear",
+        # limits
+        "_q1_lo", "_q1_hi", "_q2_lo", "_q2_hi", "_p_lo", "_p_hi", "_max_age", "_max_step",
+        "_tmax", "_vmax", "_valve_safe",
+        # set point, controller
+        "_xe0", "_xe1", "_xe2", "_xe3", "_u_eq", "_k0", "_k1", "_k2", "_k3",
+        "_n", "_M", "_za", "_zb", "_outa", "_outb",
+        # velocity filter
+        "_w",
+        # cylinder / pneumatics
+        "_s_off", "_cf", "_c2f2", "_two_cf", "_S0", "_stroke", "_A1", "_A2", "_A1sq", "_A2sq",
+        "_P0A0", "_V10", "_V20", "_kp_k1", "_kvk_k1",
+        # state
+        "_fault", "_safe_cmd", "_t_prev", "_q1p", "_q2p", "_v1", "_v2", "_force", "_fd",
+        "last_exception",
+    )
+
+    def __init__(self, artifact: Artifact, *, clock: Callable[[], float] = time.perf_counter):
+        self._artifact = artifact
+        self._clock = clock
+        lim = artifact.limits
+        self._q1_lo, self._q1_hi = lim.q1_min, lim.q1_max
+        self._q2_lo, self._q2_hi = lim.q2_min, lim.q2_max
+        self._p_lo, self._p_hi = lim.p_min, lim.p_max
+        self._max_age = lim.max_frame_age_s
+        self._max_step = lim.max_step_s
+        self._tmax = lim.torque_max
+        self._vmax = lim.valve_max
+        self._valve_safe = lim.valve_safe
+
+        sp = artifact.set_point
+        self._xe0, self._xe1, self._xe2, self._xe3 = (float(v) for v in sp.x_eq)
+        self._u_eq = sp.u_eq
+
+        c = artifact.controller
+        self._linear = isinstance(c, LinearController)
+        if self._linear:
+            n = c.n_states
+            self._n = n
+            # One product gives both the next state and the output: [xk'; du] = M [xk; y].
+            M = np.zeros((n + 1, n + 4))
+            M[:n, :n], M[:n, n:] = c.Ad, c.Bd
+            M[n:, :n], M[n:, n:] = c.Cd, c.Dd
+            self._M = np.ascontiguousarray(M)
+            # Two [xk; y] buffers used in turn; the product writes into the other's first n+1.
+            self._za = np.zeros(n + 4)
+            self._zb = np.zeros(n + 4)
+            self._outa = self._za[: n + 1]
+            self._outb = self._zb[: n + 1]
+            self._k0 = self._k1 = self._k2 = self._k3 = 0.0
+        else:
+            self._n = 0
+            self._M = self._za = self._zb = self._outa = self._outb = None
+            self._k0, self._k1, self._k2, self._k3 = (float(v) for v in c.K)
+
+        self._w = 2.0 * math.pi * artifact.velocity_filter.cutoff_hz
+
+        act = artifact.actuator
+        self._pneumatic = act.mode == "pneumatic"
+        if self._pneumatic:
+            cyl, pn, fl = act.cylinder, act.pneumatic, act.force_loop
+            self._s_off = math.atan(cyl.A / cyl.B) - math.atan(cyl.D / cyl.E)
+            self._cf = cyl.C * cyl.F
+            self._c2f2 = cyl.C**2 + cyl.F**2
+            self._two_cf = 2.0 * cyl.C * cyl.F
+            self._S0, self._stroke = cyl.S0, cyl.stroke
+            self._A1, self._A2 = pn.A1, pn.A2
+            self._A1sq, self._A2sq = pn.A1**2, pn.A2**2
+            self._P0A0 = pn.P0 * pn.A0
+            self._V10, self._V20 = pn.V10, pn.V20
+            k1 = pn.k * pn.R_gas * pn.T * pn.c1  # N m/s: force rate per unit valve command
+            self._kp_k1 = fl.kp / k1
+            self._kvk_k1 = fl.kv * pn.k / k1
+        else:
+            self._s_off = self._cf = self._c2f2 = self._two_cf = 0.0
+            self._S0 = self._stroke = self._A1 = self._A2 = self._A1sq = self._A2sq = 0.0
+            self._P0A0 = self._V10 = self._V20 = self._kp_k1 = self._kvk_k1 = 0.0
+        self.reset()
+
+    @classmethod
+    def from_file(
+        cls, path: str | os.PathLike, *, clock: Callable[[], float] = time.perf_counter
+    ) -> BalanceRuntime:
+        """Loads an artifact with :func:`load_artifact` and builds a runtime on it."""
+        return cls(load_artifact(path), clock=clock)
+
+    # ----------------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Clears the latched fault, the rate estimates and the controller state."""
+        self._fault = None
+        self._safe_cmd = _new(Command, (self._valve_safe, 0.0, True, Reason.EXTERNAL))
+        self._t_prev = None
+        self._q1p = self._q2p = 0.0
+        self._v1 = self._v2 = 0.0
+        self._force = self._fd = _NAN
+        self.last_exception = None
+        if self._linear:
+            self._za.fill(0.0)
+            self._zb.fill(0.0)
+
+    def trip(self, reason: Reason = Reason.EXTERNAL) -> Command:
+        """Latches the safe state (if not already latched) and returns the safe command.
+
+        Args:
+            reason: why; ignored when a fault is already latched (the first reason is kept).
+        """
+        if self._fault is None:
+            return self._trip(reason)
+        return self._safe_cmd
+
+    def _trip(self, reason: Reason) -> Command:
+        self._fault = reason
+        self._safe_cmd = cmd = _new(Command, (self._valve_safe, 0.0, True, reason))
+        return cmd
+
+    @property
+    def fault(self) -> Reason | None:
+        """The latched fault reason, or None while running."""
+        return self._fault
+
+    @property
+    def safe_command(self) -> Command:
+        """The command issued in the safe state (carries the latched reason once tripped)."""
+        return self._safe_cmd
+
+    @property
+    def artifact(self) -> Artifact:
+        """The artifact this runtime executes."""
+        return self._artifact
+
+    @property
+    def dt(self) -> float:
+        """Nominal controller sample period (s)."""
+        return self._artifact.controller.dt
+
+    def telemetry(self) -> Telemetry:
+        """Rate estimates and piston forces of the last successful step."""
+        return Telemetry(self._v1, self._v2, self._force, self._fd)
+
+    def controller_state(self) -> np.ndarray:
+        """Copy of the dynamic controller's state xk, shape (n,); (0,) for state feedback."""
+        if not self._linear:
+            return np.zeros(0)
+        return self._za[: self._n].copy()
+
+    # ----------------------------------------------------------------------------------------
+
+    def _classify(self, frame) -> Reason:
+        """Names the first check a frame fails (slow path, taken once per fault)."""
+        t, q1, q2, p1, p2 = frame
+        values = (t, q1, q2, p1, p2) if self._pneumatic else (t, q1, q2)
+        if not all(math.isfinite(v) for v in values):
+            return Reason.NONFINITE_SENSOR
+        if self._t_prev is not None:
+            dt = t - self._t_prev
+            if not dt > 0.0:
+                return Reason.TIME_NOT_INCREASING
+            if not dt <= self._max_age:
+                return Reason.STALE_FRAME
+        if not self._q1_lo <= q1 <= self._q1_hi:
+            return Reason.Q1_LIMIT
+        if not self._q2_lo <= q2 <= self._q2_hi:
+            return Reason.Q2_LIMIT
+        if self._pneumatic:
+            return Reason.PRESSURE_RANGE
+        return Reason.EXCEPTION  # unreachable: the fast check and this one disagree
+
+    def step(self, frame: SensorFrame) -> Command:
+        """Computes the command for one sensor frame.
+
+        Args:
+            frame: ``SensorFrame(t, q1, q2, p1, p2)`` (s, rad, rad, Pa, Pa); any 5-sequence.
+
+        Returns:
+            The command: bounded, finite; the safe command when a check fails now or a fault
+            was latched earlier.
+        """
+        start = self._clock()
+        if self._fault is not None:
+            return self._safe_cmd
+        try:
+            t, q1, q2, p1, p2 = frame
+            tp = self._t_prev
+            if tp is None:
+                dt = 0.0
+                ok = -_INF < t < _INF
+            else:
+                dt = t - tp
+                ok = 0.0 < dt <= self._max_age
+            if not (
+                ok
+                and self._q1_lo <= q1 <= self._q1_hi
+                and self._q2_lo <= q2 <= self._q2_hi
+                and (
+                    not self._pneumatic
+                    or (self._p_lo <= p1 <= self._p_hi and self._p_lo <= p2 <= self._p_hi)
+                )
+            ):
+                return self._trip(self._classify(frame))
+
+            # Rate estimate: exact discretization of a first-order low-pass for this dt.
+            # g = (1 - exp(-w dt)) / dt <= w, so the estimate stays bounded even for tiny dt.
+            if tp is None:
+                v1 = v2 = 0.0
+            else:
+                a = -math.expm1(-self._w * dt)
+                g = a / dt
+                v1 = self._v1
+                v2 = self._v2
+                v1 = v1 - a * v1 + g * (q1 - self._q1p)
+                v2 = v2 - a * v2 + g * (q2 - self._q2p)
+
+            y0 = q1 - self._xe0
+            y1 = q2 - self._xe1
+            y2 = v1 - self._xe2
+            y3 = v2 - self._xe3
+            if self._linear:
+                n = self._n
+                z = self._za
+                z[n] = y0
+                z[n + 1] = y1
+                z[n + 2] = y2
+                z[n + 3] = y3
+                np.dot(self._M, z, out=self._outb)  # [xk'; du] = [[Ad, Bd], [Cd, Dd]] [xk; y]
+                du = self._zb.item(n)
+            else:
+                du = -(self._k0 * y0 + self._k1 * y1 + self._k2 * y2 + self._k3 * y3)
+
+            torque = self._u_eq + du
+            tmax = self._tmax
+            if torque > tmax:
+                torque = tmax
+            elif torque < -tmax:
+                torque = -tmax
+            elif torque != torque:  # NaN: the controller state diverged
+                return self._trip(Reason.NONFINITE_COMMAND)
+
+            if self._pneumatic:
+                s = q2 + self._s_off
+                S = math.sqrt(self._c2f2 - self._two_cf * math.cos(s))  # cylinder length (m)
+                J = self._cf * math.sin(s) / S  # moment arm dS/dq2 (m)
+                x = S - self._S0  # piston position (m)
+                A1 = self._A1
+                A2 = self._A2
+                V1 = A1 * x + self._V10  # chamber volumes (m^3)
+                V2 = A2 * (self._stroke - x) + self._V20
+                force = p1 * A1 - p2 * A2 - self._P0A0  # piston force (N)
+                fd = torque / J  # desired piston force (N)
+                xdot = J * v2  # piston velocity (m/s)
+                # P1 V1dot A1 / V1 - P2 V2dot A2 / V2 with V1dot = A1 xdot, V2dot = -A2 xdot
+                ff = xdot * (p1 * self._A1sq / V1 + p2 * self._A2sq / V2)
+                kg = V1 * V2 / (A1 * V2 + A2 * V1)  # nonlinear loop gain (m)
+                u = kg * (self._kvk_k1 * ff - self._kp_k1 * (force - fd))
+                vmax = self._vmax
+                if u > vmax:
+                    u = vmax
+                elif u < -vmax:
+                    u = -vmax
+                elif u != u:
+                    return self._trip(Reason.NONFINITE_COMMAND)
+                self._force = force
+                self._fd = fd
+            else:
+                u = 0.0
+
+            self._t_prev = t
+            self._q1p = q1
+            self._q2p = q2
+            self._v1 = v1
+            self._v2 = v2
+            if self._linear:
+                self._za, self._zb = self._zb, self._za
+                self._outa, self._outb = self._outb, self._outa
+            if self._clock() - start > self._max_step:
+                return self._trip(Reason.OVERRUN)
+            return _new(Command, (u, torque, False, _OK))
+        except Exception as e:  # a malformed frame object or a bug: fail safe, keep the cause
+            self.last_exception = e
+            return self._trip(Reason.EXCEPTION)

@@ -1,0 +1,55 @@
+"""The `jaxacrobot` command: output, JSON, and one-line errors with status 2."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from jaxacrobot.cli import main
+
+
+def test_info_json_spong(capsys):
+    assert main(["info", "--model", "spong", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["model"] == "spong" and rep["params"]["r"] == 0.0
+    assert np.array(rep["A"]).shape == (4, 4) and np.array(rep["B"]).shape == (4, 1)
+    K = np.array(rep["lqr"]["K"])
+    assert K.shape == (1, 4)
+    np.testing.assert_allclose(K[0], [-246.5, -98.7, -106.5, -50.1], atol=0.05)  # DESIGN.md
+    assert len(rep["open_loop_poles"]) == 4
+    assert all(re < 0 for re, _ in rep["lqr"]["closed_loop_poles"])
+
+
+def test_info_text_wheeled(capsys):
+    assert main(["info", "--model", "wheeled", "--r", "0.6875"]) == 0
+    out = capsys.readouterr().out
+    assert "r = 0.6875 m" in out and "K = [" in out and "open-loop poles" in out
+
+
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (["info", "--model", "spong", "--r", "0.5"], "--r"),
+        (["info", "--model", "wheeled", "--r", "-1"], "--r"),
+        (["info", "--model", "wheeled", "--r", "abc"], "--r"),
+        (["info", "--model", "nope"], "--model"),
+        (["info"], "--model"),
+        (["frobnicate"], "frobnicate"),
+        ([], "COMMAND"),
+    ],
+)
+def test_bad_arguments_exit_2_with_one_line(argv, needle, capsys):
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], captured.err
+    assert captured.out == ""
+
+
+def test_python_dash_m_and_help():
+    out = subprocess.run([sys.executable, "-m", "jaxacrobot", "info", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "--model" in out.stdout
+    bad = subprocess.run([sys.executable, "-m", "jaxacrobot", "info", "--model", "x"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1

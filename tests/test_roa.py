@@ -1,0 +1,259 @@
+"""ROA sweeps: criteria against an independent brute-force classifier, early
+retirement identical to full-horizon runs, the default step against a quarter
+step, sharding, configs and the CLI."""
+
+import dataclasses
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxacrobot.model as model
+from jaxacrobot.cli import PAPER_CONFIGS, main, paper_configs_dir
+from jaxacrobot.config import DEFAULT_DT, ConfigError, load_roa_config, parse_roa_config
+from jaxacrobot.control.controllers import LinearController, StateFeedback, closed_loop
+from jaxacrobot.roa import Criteria, GridSpec, certify, make_grid, offsets_deg, run_roa, sweep
+from jaxacrobot.sim import rollout
+
+DATA = Path(__file__).parent / "data"
+SPONG_K = [-242.52, -96.33, -104.59, -49.05]
+
+
+def _spong_controller():
+    p = model.spong()
+    x_eq, u_eq = model.upright(p)
+    return p, StateFeedback(jnp.asarray(SPONG_K), x_eq, u_eq)
+
+
+def test_grid_inclusive_and_indexed_q1_q2():
+    assert len(offsets_deg((-180, 180, 10))) == 37
+    g = make_grid(np.array([math.pi / 2, 0, 0, 0]), GridSpec((-180, 180, 10), (-20, 20, 10)))
+    assert g.x0.shape == (37 * 5, 4) and g.shape == (37, 5)
+    np.testing.assert_allclose(np.degrees(g.x0[5 * 3 + 1, :2]), [90 - 150, -10])  # [q1 offset, q2 offset]
+    assert np.all(g.x0[:, 2:] == 0)
+    for bad in ((0, 10, 0), (10, 0, 5), (0, 10, 3), (0, "x", 1)):
+        with pytest.raises(ValueError, match="q1"):
+            offsets_deg(bad, "q1")
+
+
+def _brute_force(p, controller, x0s, dt, horizon, tol_deg, lim_deg):
+    """Independent classifier: full rollouts, then the criteria on the whole trajectory."""
+    F = closed_loop(lambda x, u: model.dynamics(p, x, u), controller, 4)
+    n = int(round(horizon / dt))
+    run = jax.jit(jax.vmap(lambda x0: rollout(lambda s, _: F(s), x0, jnp.zeros((n, 0)), dt)))
+    xs = np.asarray(run(jnp.asarray(x0s)))
+    err = np.degrees(xs[:, :, 0] - float(controller.x_eq[0]))
+    with np.errstate(invalid="ignore"):
+        diverged = ~np.all(np.isfinite(xs), axis=(1, 2)) | np.any(~(np.abs(err) <= lim_deg), axis=1)
+        converged = ~diverged & (np.abs(err[:, -1]) <= tol_deg)
+    return converged, diverged
+
+
+def test_sweep_matches_brute_force_including_velocities():
+    p, c = _spong_controller()
+    rng = np.random.default_rng(0)
+    x0s = np.asarray(c.x_eq) + rng.uniform(-1, 1, (48, 4)) * np.array([0.6, 1.2, 2.0, 2.0])
+    dt, horizon = 0.002, 4.0
+    conv_ref, div_ref = _brute_force(p, c, x0s, dt, horizon, 5.0, 720.0)
+    assert 0 < conv_ref.sum() < 48 and div_ref.sum() > 0  # the batch exercises every outcome
+    crit = Criteria(horizon, 5.0, 720.0)
+    for cert in (None, certify(model.dynamics, p, c, c.x_eq, dt=dt, tolerance_deg=5.0)):
+        res = sweep(model.dynamics, p, c, x0s, dt=dt, criteria=crit, certificate=cert, slots=8, chunk=10)
+        np.testing.assert_array_equal(res.converged, conv_ref)
+        np.testing.assert_array_equal(res.diverged, div_ref)
+        assert np.all(res.decided_s <= horizon + 1e-12)
+    assert res.certified.sum() > 0
+
+
+def test_nonfinite_is_a_per_sample_flag():
+    p, c = _spong_controller()
+    x0s = np.array([np.asarray(c.x_eq), np.asarray(c.x_eq) + [0, 0, 1e150, -1e150]])
+    res = sweep(model.dynamics, p, c, x0s, dt=0.01, criteria=Criteria(1.0, 5.0, 720.0))
+    assert res.converged.tolist() == [True, False] and res.diverged.tolist() == [False, True]
+
+
+def test_dynamic_controller_equals_static_feedback():
+    # a LinearController with a decoupled stable internal state and D = -K is u = -K y
+    p, c = _spong_controller()
+    dyn = LinearController(-np.eye(2), np.zeros((2, 4)), np.zeros((1, 2)), -np.asarray(SPONG_K)[None],
+                           c.x_eq, c.u_eq)
+    g = make_grid(np.asarray(c.x_eq), GridSpec((-60, 60, 20), (-60, 60, 20)))
+    crit = Criteria(3.0, 5.0, 720.0)
+    a = sweep(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit)
+    b = sweep(model.dynamics, p, dyn, g.x0, dt=0.002, criteria=crit,
+              certificate=certify(model.dynamics, p, dyn, c.x_eq, dt=0.002, tolerance_deg=5.0))
+    np.testing.assert_array_equal(a.converged, b.converged)
+    np.testing.assert_array_equal(a.diverged, b.diverged)
+
+
+def _paper_config(name):
+    return load_roa_config(paper_configs_dir() / f"{name}.toml")
+
+
+@pytest.fixture(scope="module")
+def paper_maps():
+    """Every paper map at the default step, with early retirement."""
+    return {name: run_roa(_paper_config(name)) for name in PAPER_CONFIGS}
+
+
+@pytest.mark.parametrize("name", PAPER_CONFIGS)
+def test_default_step_equals_quarter_step(paper_maps, name):
+    # reference maps at DEFAULT_DT / 4, made by experiments/roa_step_study.py --write
+    ref = json.loads((DATA / "roa_quarter_step.json").read_text())[name]
+    assert ref["dt"] == pytest.approx(DEFAULT_DT / 4)
+    doc = paper_maps[name]
+    assert doc["sim"]["dt"] == DEFAULT_DT
+    np.testing.assert_array_equal(np.array(doc["converged"]), np.array(ref["converged"]))
+
+
+@pytest.mark.parametrize("name", PAPER_CONFIGS)
+def test_early_retirement_equals_full_horizon(paper_maps, name):
+    cfg = _paper_config(name)
+    p = cfg.model.build()
+    from jaxacrobot.roa import build_controller
+
+    c = build_controller(cfg, p)
+    g = make_grid(np.asarray(c.x_eq))
+    full = sweep(model.dynamics, p, c, g.x0, dt=cfg.sim.dt, certificate=None)
+    doc = paper_maps[name]
+    np.testing.assert_array_equal(np.array(doc["converged"]).ravel(), full.converged)
+    np.testing.assert_array_equal(np.array(doc["diverged"]).ravel(), full.diverged)
+    assert doc["certified_early"] > 0 or doc["count"] == 0
+
+
+def test_two_devices_give_the_identical_map(tmp_path):
+    script = tmp_path / "two.py"
+    script.write_text(
+        "import jax, numpy as np, json\n"
+        "jax.config.update('jax_enable_x64', True)\n"
+        "import jax.numpy as jnp\n"
+        "from jaxacrobot import model\n"
+        "from jaxacrobot.control.controllers import StateFeedback\n"
+        "from jaxacrobot.roa import sweep, make_grid, GridSpec, Criteria, certify\n"
+        "p = model.wheeled(0.625); x, u = model.upright(p)\n"
+        "c = StateFeedback(jnp.array([196.9, 147.8, 119.4, 70.4]), x, u)\n"
+        "g = make_grid(np.asarray(x), GridSpec((-180, 180, 20), (-180, 180, 20)))\n"
+        "cert = certify(model.dynamics, p, c, x, dt=0.002, tolerance_deg=5.0)\n"
+        "kw = dict(dt=0.002, criteria=Criteria(5.0, 5.0, 720.0), certificate=cert)\n"
+        "a = sweep(model.dynamics, p, c, g.x0, devices=1, **kw)\n"
+        "b = sweep(model.dynamics, p, c, g.x0, devices=2, **kw)\n"
+        "print(json.dumps({'n': len(jax.devices()), 'devices': b.devices, 'same': bool(\n"
+        "    np.array_equal(a.converged, b.converged) and np.array_equal(a.diverged, b.diverged)\n"
+        "    and np.array_equal(a.decided_s, b.decided_s)), 'count': a.count}))\n"
+    )
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr
+    rep = json.loads(out.stdout.strip().splitlines()[-1])
+    assert rep["n"] == 2 and rep["devices"] == 2 and rep["same"] and rep["count"] > 0
+
+
+# ---- configs -------------------------------------------------------------------------------
+
+_GOOD = {
+    "model": {"preset": "wheeled", "r": 0.625},
+    "controller": {"kind": "state_feedback", "K": [196.9, 147.8, 119.4, 70.4]},
+    "grid": {"q1_deg": [-180, 180, 10], "q2_deg": [-180, 180, 10]},
+    "criteria": {"horizon_s": 20.0, "tolerance_deg": 5.0, "limit_deg": 720.0},
+}
+
+
+def _with(section, key, value):
+    doc = json.loads(json.dumps(_GOOD))
+    doc.setdefault(section, {})[key] = value
+    return doc
+
+
+@pytest.mark.parametrize(
+    "doc,key",
+    [
+        (_with("model", "radius", 0.6), "model.radius"),
+        (_with("model", "preset", "robotz"), "model.preset"),
+        (_with("model", "r", -0.1), "model.r"),
+        (_with("model", "m1", "heavy"), "model.m1"),
+        (_with("controller", "K", [1.0, 2.0, 3.0]), "controller.K"),
+        (_with("controller", "kind", "pid"), "controller.kind"),
+        (_with("controller", "gain", 3), "controller.gain"),
+        (_with("grid", "q1_deg", [0, 10, 0]), "grid.q1_deg"),
+        (_with("criteria", "horizon_s", 0.0), "criteria.horizon_s"),
+        (_with("criteria", "tolerance_deg", -5.0), "criteria.tolerance_deg"),
+        (_with("sim", "dt", -0.001), "sim.dt"),
+        (_with("sim", "dt", 0.0007), "sim.dt"),
+        (_with("sim", "steps", 3), "sim.steps"),
+        ({**_GOOD, "extra": {}}, "extra"),
+        ({k: v for k, v in _GOOD.items() if k != "controller"}, "controller"),
+    ],
+)
+def test_bad_configs_name_the_key(doc, key):
+    with pytest.raises(ConfigError) as info:
+        parse_roa_config(doc)
+    assert str(info.value).startswith(key), str(info.value)
+
+
+def test_lqr_config_and_defaults():
+    cfg = parse_roa_config({"model": {"preset": "spong"}, "controller": {"kind": "lqr"}})
+    assert cfg.sim.dt == DEFAULT_DT and cfg.criteria.horizon_s == 20.0 and cfg.controller.R == 1.0
+    assert np.allclose(cfg.controller.Q, np.eye(4))
+
+
+_TINY = """
+name = "tiny"
+[model]
+preset = "wheeled"
+r = 0.6875
+[controller]
+kind = "state_feedback"
+K = [189.7, 154.4, 120.9, 73.9]
+[grid]
+q1_deg = [-90, 90, 30]
+q2_deg = [-60, 60, 30]
+[criteria]
+horizon_s = 2.0
+[sim]
+dt = 0.002
+"""
+
+
+def test_cli_roa_writes_outputs_and_resolved_config_reruns(tmp_path):
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(_TINY)
+    out = tmp_path / "out"
+    assert main(["roa", str(cfg), "--out", str(out)]) == 0
+    doc = json.loads((out / "roa.json").read_text())
+    for key in ("q1_offsets_deg", "q2_offsets_deg", "converged", "count", "total", "elapsed_s", "devices",
+                "model", "controller", "criteria"):
+        assert key in doc
+    assert np.array(doc["converged"]).shape == (7, 5) and doc["total"] == 35
+    assert doc["count"] == int(np.sum(doc["converged"])) and doc["devices"] >= 1
+    assert (out / "roa.png").stat().st_size > 1000
+    again = tmp_path / "again"
+    assert main(["roa", str(out / "config.toml"), "--out", str(again)]) == 0
+    assert json.loads((again / "roa.json").read_text())["converged"] == doc["converged"]
+
+
+@pytest.mark.parametrize(
+    "text,needle",
+    [
+        (_TINY.replace("r = 0.6875", "r = 0.6875\nrr = 1"), "model.rr"),
+        (_TINY.replace("K = [189.7, 154.4, 120.9, 73.9]", "K = [1, 2]"), "controller.K"),
+        (_TINY.replace("dt = 0.002", "dt = 0"), "sim.dt"),
+        (_TINY.replace("horizon_s = 2.0", "horizon_s = -2.0"), "criteria.horizon_s"),
+        ("[model\n", "invalid TOML"),
+    ],
+)
+def test_cli_roa_bad_config_exit_2_nothing_written(tmp_path, capsys, text, needle):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(text)
+    out = tmp_path / "out"
+    assert main(["roa", str(cfg), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], err
+    assert not out.exists()
+    assert not any(p.name.startswith(".jaxacrobot-") for p in tmp_path.iterdir())
