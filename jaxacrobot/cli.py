@@ -8,6 +8,7 @@ problem; no traceback reaches the user.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 
@@ -108,8 +109,69 @@ def _format_info(name: str, rep: dict) -> str:
     return "\n".join(lines)
 
 
+def robot_report(set_points_deg=(30.0, 45.0, 60.0)) -> dict:
+    """Equilibria and LQR gains of the hardware robot at the paper's set points."""
+    import math
+
+    import numpy as np
+
+    from jaxacrobot import model
+
+    from jaxacrobot.model.robot import ROBOT_KP_5STATE
+
+    p = model.robot()
+    # the paper turned the force loop down for its 5-state design (Sec. VII-A)
+    p_slow = model.robot(kp=ROBOT_KP_5STATE)
+    d = {k: v for k, v in dataclasses.asdict(p).items() if k != "actuator"}
+    rows = []
+    for q1 in set_points_deg:
+        x_eq, tau_eq = model.equilibrium(p, math.radians(q1))
+        lag = model.robot_lqr(p_slow, math.radians(q1), "lag")
+        ideal = model.robot_lqr(p, math.radians(q1), "ideal")
+        rows.append({
+            "q1_deg": q1,
+            "q2_deg": math.degrees(float(x_eq[1])),
+            "tau_eq_Nm": float(tau_eq),
+            "K_5state": np.asarray(lag.K).tolist(),
+            "K_4state": np.asarray(ideal.K).tolist(),
+            "poles_5state_max_real": float(np.max(np.real(np.asarray(lag.poles)))),
+            "poles_4state_max_real": float(np.max(np.real(np.asarray(ideal.poles)))),
+        })
+    act = p.actuator
+    return {
+        "model": "robot",
+        "params": {k: float(v) for k, v in d.items()},
+        "actuator": {f.name: float(getattr(act, f.name)) for f in dataclasses.fields(act)},
+        "lqr_5state": {"Q": [15, 15, 1, 1, 1], "R": 0.1, "input": "u = J F_d (N m)", "kp_per_s": ROBOT_KP_5STATE},
+        "lqr_4state": {"input": "joint torque (N m)"},
+        "set_points": rows,
+    }
+
+
+def _format_robot(rep: dict) -> str:
+    lines = ["model: robot (pneumatic wheeled Acrobot)", "parameters (SI):"]
+    lines += [f"  {k:7s}= {v:<12.6g}" for k, v in rep["params"].items()]
+    lines.append("actuator: " + ", ".join(f"{k}={v:.4g}" for k, v in rep["actuator"].items()))
+    lines.append(f"set points (5-state LQR: Q = diag(15, 15, 1, 1, 1), R = 0.1, "
+                 f"kp = {rep['lqr_5state']['kp_per_s']:.3f} 1/s; 4-state: ideal torque):")
+    for row in rep["set_points"]:
+        k5 = "  ".join(f"{v:.2f}" for v in row["K_5state"])
+        k4 = "  ".join(f"{v:.3f}" for v in row["K_4state"])
+        lines.append(f"  q1 = {row['q1_deg']:4.0f} deg: q2 = {row['q2_deg']:8.3f} deg, "
+                     f"tau_eq = {row['tau_eq_Nm']:8.4f} N m")
+        lines.append(f"      K5 = [{k5}]")
+        lines.append(f"      K4 = [{k4}]")
+    return "\n".join(lines)
+
+
 def _cmd_info(args) -> int:
     _setup_jax()
+    if args.model == "robot":
+        if args.r is not None:
+            raise UsageError("--r applies only to --model wheeled")
+        rep = robot_report()
+        print(json.dumps(rep, indent=2) if args.json else _format_robot(rep))
+        return 0
     p = _model_from_args(args)
     rep = info_report(p)
     rep = {"model": args.model, **rep}
@@ -208,6 +270,26 @@ def _cmd_roa(args) -> int:
     return 0
 
 
+def _cmd_response(args) -> int:
+    from jaxacrobot.config import to_toml
+    from jaxacrobot.roa.response import plot_response, push_response
+
+    _setup_jax()
+    cfg = _load_config(args.config)
+    try:
+        doc = push_response(cfg, push_q1dot=args.push, duration_s=args.duration)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    _write_outputs(args.out, {
+        "response.json": (json.dumps(doc) + "\n").encode(),
+        "response.png": lambda path: plot_response(doc, path),
+        "config.toml": to_toml(cfg).encode(),
+    })
+    print(f"{doc['name'] or 'response'}: push {args.push:g} rad/s, "
+          f"{'stays up' if doc['stays_up'] else 'does not recover'} after {args.duration:g} s")
+    return 0
+
+
 def paper_configs_dir():
     """experiments/configs of the source tree this package runs from (editable install)."""
     from pathlib import Path
@@ -246,7 +328,7 @@ def _build_parser() -> argparse.ArgumentParser:
     sub.required = True
 
     info = sub.add_parser("info", help="parameters, upright linearization and LQR gain of a model")
-    info.add_argument("--model", choices=["spong", "wheeled"], required=True, help="model preset")
+    info.add_argument("--model", choices=["spong", "wheeled", "robot"], required=True, help="model preset")
     info.add_argument("--r", type=float, default=None, help="wheel radius in m (wheeled only; default 0.625)")
     info.add_argument("--json", action="store_true", help="print JSON instead of text")
     info.set_defaults(func=_cmd_info)
@@ -255,6 +337,13 @@ def _build_parser() -> argparse.ArgumentParser:
     roa.add_argument("config", help="experiment config (TOML)")
     roa.add_argument("--out", required=True, help="output directory: roa.json, roa.png, config.toml")
     roa.set_defaults(func=_cmd_roa)
+
+    resp = sub.add_parser("response", help="Fig. 9-style time response of a config's closed loop to a push")
+    resp.add_argument("config", help="experiment config (TOML), as for roa")
+    resp.add_argument("--out", required=True, help="output directory: response.json, response.png, config.toml")
+    resp.add_argument("--push", type=float, default=0.5, help="initial link-1 velocity, rad/s (default 0.5)")
+    resp.add_argument("--duration", type=float, default=5.0, help="simulated time, s (default 5)")
+    resp.set_defaults(func=_cmd_response)
 
     rep = sub.add_parser("reproduce", help="every paper ROA map (Figs. 2, 3 and the r = 3/4 m LQR)")
     rep.add_argument("--out", required=True, help="output directory, one folder per config")

@@ -8,10 +8,15 @@ Schema of an ROA experiment (every section but ``[model]`` and
 ``[controller]`` is optional)::
 
     name = "fig3_wheel_r0.625"        # optional label
-    [model]            # preset = "spong" | "wheeled"; any AcrobotParams field may follow
-    preset = "wheeled"
+    [model]            # preset = "spong" | "wheeled" | "robot"; any AcrobotParams field may
+    preset = "wheeled" # follow; the robot also takes kp (force-loop rate, 1/s)
     r = 0.625
+    [setpoint]         # link-1 set point (deg); default upright (90) for spong/wheeled,
+    q1_deg = 90.0      # required for the robot (its balance point from model.equilibrium)
+    [plant]            # fidelity = "ideal" (4 states) | "lag" (5) | "pneumatic" (6); robot only
+    fidelity = "ideal" # for lag/pneumatic
     [controller]       # kind = "state_feedback" (K = [...]) or "lqr" (Q = [diag...] or [[...]], R = ...)
+                       # or "robot_lqr" (states = 4 | 5; Q, R optional: the paper's for 5 states)
     kind = "state_feedback"
     K = [196.9, 147.8, 119.4, 70.4]
     [grid]             # [start, stop, step] in degrees, offsets from the set point, stop inclusive
@@ -34,7 +39,8 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ConfigError", "ModelConfig", "ControllerConfig", "GridConfig", "CriteriaConfig",
+__all__ = ["ConfigError", "ModelConfig", "ControllerConfig", "SetpointConfig", "PlantConfig", "GridConfig",
+           "CriteriaConfig",
            "SimConfig", "RoaConfig", "load_roa_config", "parse_roa_config", "to_toml", "DEFAULT_DT"]
 
 # Chosen so that every paper map equals, cell for cell, the map at a quarter of
@@ -46,7 +52,8 @@ class ConfigError(ValueError):
     """A bad experiment config; the message starts with the offending key."""
 
 
-_PRESETS = ("spong", "wheeled")
+_PRESETS = ("spong", "wheeled", "robot")
+_FIDELITIES = ("ideal", "lag", "pneumatic")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,6 +68,8 @@ class ModelConfig:
         try:
             if self.preset == "spong":
                 return model.spong(**kw)
+            if self.preset == "robot":
+                return model.robot(**kw)
             if "r" not in kw:
                 raise ConfigError("model.r: the wheeled preset needs a radius r (m)")
             r = kw.pop("r")
@@ -78,6 +87,17 @@ class ControllerConfig:
     K: tuple[float, ...] | None = None
     Q: tuple[tuple[float, ...], ...] | None = None
     R: float | None = None
+    states: int = 4
+
+
+@dataclasses.dataclass(frozen=True)
+class SetpointConfig:
+    q1_deg: float | None = None  # None: upright (spong/wheeled)
+
+
+@dataclasses.dataclass(frozen=True)
+class PlantConfig:
+    fidelity: str = "ideal"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,6 +123,8 @@ class SimConfig:
 class RoaConfig:
     model: ModelConfig
     controller: ControllerConfig
+    setpoint: SetpointConfig = SetpointConfig()
+    plant: PlantConfig = PlantConfig()
     grid: GridConfig = GridConfig()
     criteria: CriteriaConfig = CriteriaConfig()
     sim: SimConfig = SimConfig()
@@ -148,11 +170,11 @@ def _check_keys(section: str, table: dict, allowed) -> None:
 def _parse_model(t: dict) -> ModelConfig:
     from jaxacrobot.model.params import AcrobotParams
 
-    fields = [f.name for f in dataclasses.fields(AcrobotParams)]
-    _check_keys("model", t, ["preset", *fields])
+    fields = [f.name for f in dataclasses.fields(AcrobotParams) if f.name != "actuator"]
     preset = t.get("preset")
     if preset not in _PRESETS:
         raise ConfigError(f"model.preset: expected one of {', '.join(_PRESETS)}, got {preset!r}")
+    _check_keys("model", t, ["preset", *fields, *(["kp"] if preset == "robot" else [])])
     overrides = tuple((k, _number(f"model.{k}", v)) for k, v in t.items() if k != "preset")
     cfg = ModelConfig(preset, overrides)
     cfg.build()  # validates values, naming the field
@@ -161,6 +183,14 @@ def _parse_model(t: dict) -> ModelConfig:
 
 def _parse_controller(t: dict, n: int = 4) -> ControllerConfig:
     kind = t.get("kind")
+    if kind == "robot_lqr":
+        _check_keys("controller", t, ["kind", "states", "Q", "R"])
+        states = t.get("states", 4)
+        if states not in (4, 5) or isinstance(states, bool):
+            raise ConfigError(f"controller.states: expected 4 or 5, got {states!r}")
+        Q = tuple(_numbers("controller.Q", t["Q"], states)) if "Q" in t else None
+        R = _positive("controller.R", t["R"]) if "R" in t else None
+        return ControllerConfig(kind, Q=(Q,) if Q else None, R=R, states=states)
     if kind == "state_feedback":
         _check_keys("controller", t, ["kind", "K"])
         if "K" not in t:
@@ -178,7 +208,7 @@ def _parse_controller(t: dict, n: int = 4) -> ControllerConfig:
             rows = tuple(tuple(d if i == j else 0.0 for j in range(n)) for i, d in enumerate(diag))
         R = _positive("controller.R", t.get("R", 1.0))
         return ControllerConfig(kind, Q=rows, R=R)
-    raise ConfigError(f"controller.kind: expected \"state_feedback\" or \"lqr\", got {kind!r}")
+    raise ConfigError(f"controller.kind: expected \"state_feedback\", \"lqr\" or \"robot_lqr\", got {kind!r}")
 
 
 def _parse_grid(t: dict) -> GridConfig:
@@ -219,7 +249,7 @@ def _parse_sim(t: dict, horizon_s: float) -> SimConfig:
 
 def parse_roa_config(doc: dict) -> RoaConfig:
     """Validate a parsed TOML document into an :class:`RoaConfig`."""
-    _check_keys("", doc, ["name", "model", "controller", "grid", "criteria", "sim"])
+    _check_keys("", doc, ["name", "model", "setpoint", "plant", "controller", "grid", "criteria", "sim"])
     for required in ("model", "controller"):
         if required not in doc:
             raise ConfigError(f"{required}: missing section [{required}]")
@@ -227,9 +257,34 @@ def parse_roa_config(doc: dict) -> RoaConfig:
     if not isinstance(name, str):
         raise ConfigError(f"name: expected a string, got {name!r}")
     criteria = _parse_criteria(_table("criteria", doc.get("criteria", {})))
+    model = _parse_model(_table("model", doc["model"]))
+    sp = _table("setpoint", doc.get("setpoint", {}))
+    _check_keys("setpoint", sp, ["q1_deg"])
+    q1 = _number("setpoint.q1_deg", sp["q1_deg"]) if "q1_deg" in sp else None
+    if model.preset == "robot" and q1 is None:
+        raise ConfigError("setpoint.q1_deg: required for the robot preset (e.g. 30, 45, 60)")
+    if model.preset != "robot" and q1 not in (None, 90.0):
+        raise ConfigError("setpoint.q1_deg: spong and wheeled balance upright only (90)")
+    pl = _table("plant", doc.get("plant", {}))
+    _check_keys("plant", pl, ["fidelity"])
+    fidelity = pl.get("fidelity", "ideal")
+    if fidelity not in _FIDELITIES:
+        raise ConfigError(f"plant.fidelity: expected one of {', '.join(_FIDELITIES)}, got {fidelity!r}")
+    if fidelity != "ideal" and model.preset != "robot":
+        raise ConfigError(f"plant.fidelity: {fidelity!r} needs the robot preset (its actuator)")
+    ctrl = _table("controller", doc["controller"])
+    controller = _parse_controller(ctrl)
+    if controller.kind == "robot_lqr" and model.preset != "robot":
+        raise ConfigError("controller.kind: robot_lqr needs the robot preset")
+    if controller.kind != "robot_lqr" and model.preset == "robot":
+        raise ConfigError("controller.kind: the robot preset takes kind = \"robot_lqr\"")
+    if controller.states == 5 and fidelity != "lag":
+        raise ConfigError("controller.states: a 5-state design measures tau2, a state of the lag plant only")
     return RoaConfig(
-        model=_parse_model(_table("model", doc["model"])),
-        controller=_parse_controller(_table("controller", doc["controller"])),
+        model=model,
+        controller=controller,
+        setpoint=SetpointConfig(q1),
+        plant=PlantConfig(fidelity),
         grid=_parse_grid(_table("grid", doc.get("grid", {}))),
         criteria=criteria,
         sim=_parse_sim(_table("sim", doc.get("sim", {})), criteria.horizon_s),
@@ -275,11 +330,19 @@ def to_toml(cfg: RoaConfig) -> str:
     ctrl = {"kind": cfg.controller.kind}
     if cfg.controller.kind == "state_feedback":
         ctrl["K"] = list(cfg.controller.K)
-    else:
+    elif cfg.controller.kind == "lqr":
         ctrl["Q"] = [list(r) for r in cfg.controller.Q]
         ctrl["R"] = cfg.controller.R
+    else:
+        ctrl["states"] = cfg.controller.states
+        if cfg.controller.Q:
+            ctrl["Q"] = list(cfg.controller.Q[0])
+        if cfg.controller.R is not None:
+            ctrl["R"] = cfg.controller.R
     sections = {
         "model": model,
+        **({"setpoint": {"q1_deg": cfg.setpoint.q1_deg}} if cfg.setpoint.q1_deg is not None else {}),
+        "plant": {"fidelity": cfg.plant.fidelity},
         "controller": ctrl,
         "grid": dataclasses.asdict(cfg.grid),
         "criteria": dataclasses.asdict(cfg.criteria),

@@ -42,7 +42,13 @@ def plot_map(doc: dict, path=None, ax=None):
     ax.set_ylabel("q2 (deg)")
     K = "  ".join(f"{k:.4g}" for k in doc["controller"]["K"])
     r = doc["model"].get("r", 0.0)
-    where = "Spong's Acrobot" if r == 0 else f"wheeled Acrobot, r = {r:g} m"
+    if doc["model"].get("preset") == "robot":
+        fid = doc.get("plant", {}).get("fidelity", "ideal")
+        where = f"robot at q1* = {q1s:.0f} deg, {fid} plant"
+    elif r == 0:
+        where = "Spong's Acrobot"
+    else:
+        where = f"wheeled Acrobot, r = {r:g} m"
     ax.set_title(f"Region of attraction, {where}\nK = [{K}]", fontsize=9)
     ax.legend(loc="upper right", fontsize=7, framealpha=0.9)
     ax.set_aspect("equal")

@@ -110,9 +110,10 @@ def _queue_sweep(plant, n_plant, steps, chunk, slots, report, sharded, params, c
     """Run one device's work queue. Returns (status int8 (N,), decided_step int32 (N,))."""
     n_ic = x0s.shape[0]
     F = closed_loop(lambda x, u: plant(params, x, u), controller, n_plant)
-    # structure of arrays: states are (n_xi, slots), every op is elementwise over slots
-    xi0s = jnp.concatenate([x0s.T, controller.initial_state(x0s.T)], axis=0)
-    step_all = lambda xi: rk4_step(lambda s, _: F(s), xi, None, dt)
+    # structure of arrays: states are (n_xi, slots); plants and controllers are written
+    # for one state and vmapped over the slot axis
+    xi0s = jnp.concatenate([x0s, jax.vmap(controller.initial_state)(x0s)], axis=1).T
+    step_all = jax.vmap(lambda xi: rk4_step(lambda s, _: F(s), xi, None, dt), in_axes=1, out_axes=1)
 
     def load(idx):
         return xi0s[:, jnp.minimum(idx, n_ic - 1)]
@@ -206,7 +207,8 @@ def sweep(
     """Classify a batch of initial conditions by the paper's criteria.
 
     Args:
-        plant: ``plant(params, x, u) -> xdot`` (e.g. :func:`jaxacrobot.model.dynamics`);
+        plant: ``plant(params, x, u) -> xdot`` for one (n,) state and a scalar input
+            (e.g. :func:`jaxacrobot.model.dynamics`, :func:`jaxacrobot.model.lag_dynamics`);
             a module-level function, so repeated sweeps reuse the compiled program.
         params: plant parameters (a pytree; traced, so changing them does not recompile).
         controller: a controller of :mod:`jaxacrobot.control.controllers`; its

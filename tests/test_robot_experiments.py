@@ -1,0 +1,80 @@
+"""The hardware robot in experiment configs: ROA maps per fidelity, push responses, info."""
+
+import json
+
+import numpy as np
+import pytest
+
+from jaxacrobot.cli import main
+from jaxacrobot.config import ConfigError, parse_roa_config
+
+_BASE = """
+name = "robot_tiny"
+[model]
+preset = "robot"
+[setpoint]
+q1_deg = 45.0
+[plant]
+fidelity = "FID"
+[controller]
+kind = "robot_lqr"
+states = STATES
+[grid]
+q1_deg = [-60, 60, 30]
+q2_deg = [-60, 60, 30]
+[criteria]
+horizon_s = 2.0
+[sim]
+dt = 0.001
+"""
+
+
+@pytest.mark.parametrize("fidelity,states", [("ideal", 4), ("lag", 5), ("pneumatic", 4)])
+def test_robot_roa_and_response_per_fidelity(tmp_path, fidelity, states):
+    cfg = tmp_path / "r.toml"
+    cfg.write_text(_BASE.replace("FID", fidelity).replace("STATES", str(states)))
+    out = tmp_path / "roa"
+    assert main(["roa", str(cfg), "--out", str(out)]) == 0
+    doc = json.loads((out / "roa.json").read_text())
+    assert doc["plant"] == {"fidelity": fidelity, "states": {"ideal": 4, "lag": 5, "pneumatic": 6}[fidelity]}
+    conv = np.array(doc["converged"])
+    assert conv.shape == (5, 5) and conv[2, 2] == 1  # the set point itself balances
+    np.testing.assert_allclose(doc["set_point_deg"][0], 45.0)
+    resp = tmp_path / "resp"
+    assert main(["response", str(cfg), "--out", str(resp), "--push", "0.3", "--duration", "2"]) == 0
+    r = json.loads((resp / "response.json").read_text())
+    assert r["stays_up"] and len(r["t"]) == len(r["q1_deg"]) == len(r["tau2_Nm"])
+    assert max(r["q1_deg"]) > 45.0  # the push moved link 1 forward first
+    assert (resp / "response.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize(
+    "edit,key",
+    [
+        (lambda s: s.replace("[setpoint]\nq1_deg = 45.0\n", ""), "setpoint.q1_deg"),
+        (lambda s: s.replace('fidelity = "FID"', 'fidelity = "hydraulic"'), "plant.fidelity"),
+        (lambda s: s.replace("FID", "pneumatic").replace("STATES", "5"), "controller.states"),
+        (lambda s: s.replace("STATES", "7"), "controller.states"),
+        (lambda s: s.replace('preset = "robot"', 'preset = "wheeled"\nr = 0.6'), "setpoint.q1_deg"),
+    ],
+)
+def test_bad_robot_configs_name_the_key(edit, key):
+    import tomllib
+
+    text = edit(_BASE).replace("FID", "lag").replace("STATES", "4")
+    with pytest.raises(ConfigError) as info:
+        parse_roa_config(tomllib.loads(text))
+    assert str(info.value).startswith(key), str(info.value)
+
+
+def test_info_robot_json(capsys):
+    assert main(["info", "--model", "robot", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert [row["q1_deg"] for row in rep["set_points"]] == [30.0, 45.0, 60.0]
+    # the printed 5-state gains of paper Sec. IV, which the preset was fitted to
+    paper = {30.0: [46.0, 64.0, 25.5, 15.7, 3.5], 45.0: [49.0, 68.6, 25.2, 16.0, 3.7],
+             60.0: [50.8, 71.1, 25.1, 16.1, 3.8]}
+    for row in rep["set_points"]:
+        assert len(row["K_5state"]) == 5 and len(row["K_4state"]) == 4
+        np.testing.assert_allclose(row["K_5state"], paper[row["q1_deg"]], atol=0.35)
+        assert row["poles_5state_max_real"] < 0 and row["poles_4state_max_real"] < 0
