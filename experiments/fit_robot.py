@@ -69,21 +69,22 @@ FIXED = {
 # cylinder mounts (m): C on link 2, F on link 1; the angular offset a - d is fitted
 CYL = {"C": 0.08, "F": 0.25, "d": 0.2}
 
-# fitted: name, lower, upper, start
+# fitted: name, lower, upper, start. The bounds are the plausibility box of a ~1 m aluminium
+# lab robot (docs/robot.md); the start is the optimum of an earlier multi-start run.
 FREE = (
-    ("m1", 1.0, 8.0, 6.0),
-    ("m2", 1.0, 8.0, 3.0),
-    ("l1", 0.10, 0.70, 0.12),
-    ("r", 0.05, 0.80, 0.25),
-    ("lc1", 0.02, 0.70, 0.15),
-    ("alpha1", -math.pi, math.pi, 0.5),
-    ("lc2", 0.02, 0.60, 0.18),
-    ("k1", 0.03, 0.30, 0.25),  # radius of gyration of link 1 about its centre of mass (m)
-    ("k2", 0.03, 0.40, 0.35),  # radius of gyration of link 2 (m)
-    ("b1", 0.0, 10.0, 0.6),
-    ("b2", 0.0, 10.0, 2.0),
-    ("kp", 0.5, 200.0, 4.0),
-    ("cyl_offset", 0.3, 2.4, 0.6),  # a - d (rad): keeps s = q2 + a - d well inside (0, pi)
+    ("m1", 1.0, 5.0, 5.0),  # kg: wheel/arc, leg frame, cylinder barrel
+    ("m2", 1.0, 8.0, 4.34),  # kg: body with valve, manifold, electronics
+    ("l1", 0.10, 0.70, 0.172),  # m: contact point at upright (joint 1) to joint 2
+    ("r", 0.05, 0.80, 0.301),  # m: wheel/arc radius
+    ("lc1", 0.02, 0.70, 0.02),  # m: link-1 centre of mass lies l1 - lc1 from joint 2 ...
+    ("alpha1", -math.pi, math.pi, 2.917),  # rad: ... at this angle off the link axis
+    ("lc2", 0.02, 0.60, 0.128),  # m
+    ("k1", 0.03, 0.20, 0.2),  # m: radius of gyration of link 1 about its centre of mass
+    ("k2", 0.03, 0.40, 0.331),  # m: radius of gyration of link 2
+    ("b1", 0.0, 10.0, 0.666),  # N m s/rad: rolling friction
+    ("b2", 0.0, 10.0, 2.08),  # N m s/rad: joint and cylinder seal friction
+    ("kp", 0.5, 200.0, 3.68),  # 1/s: force-loop rate of the 5-state design
+    ("cyl_offset", 0.3, 2.4, 0.636),  # rad: a - d, keeps s = q2 + a - d well inside (0, pi)
 )
 NAMES = tuple(f[0] for f in FREE)
 LINK_NAMES = ("m1", "m2", "l1", "r", "lc1", "alpha1", "lc2", "b1", "b2")
@@ -100,7 +101,7 @@ HI = np.array([f[2] for f in FREE])
 X0 = np.array([f[3] for f in FREE])
 
 
-def actuator_fields(cyl_offset, q2_lo=-0.6, q2_hi=1.4, kp=6.0, validate=False):
+def actuator_fields(cyl_offset, q2_lo=-0.2, q2_hi=1.2, kp=6.0, validate=False):
     """Actuator dict for a cylinder offset; stroke and S0 span the q2 working range."""
     C, F, d = CYL["C"], CYL["F"], CYL["d"]
     a = cyl_offset + d
@@ -136,6 +137,20 @@ def gains5(p):
 def residuals(theta):
     """Gain errors in units of the print rounding half-step (0.05), (15,)."""
     return ((gains5(params_from(theta)) - K5_PAPER) / (PRINT_STEP / 2)).ravel()
+
+
+# The gains leave directions of the parameters (nearly) free (see "identifiability" in the
+# result): a weak prior on the masses picks one point of that valley reproducibly. Its weight
+# makes a factor-2 change in a mass cost less than 0.02 rounding units squared.
+MASS_PRIOR = {"m1": 4.0, "m2": 4.0}
+PRIOR_WEIGHT = 0.2
+
+
+def objective(theta):
+    """Gain residuals followed by the weak mass prior, (15 + 2,)."""
+    d = dict(zip(NAMES, theta))
+    prior = jnp.stack([PRIOR_WEIGHT * jnp.log(d[k] / v) for k, v in MASS_PRIOR.items()])
+    return jnp.concatenate([residuals(theta), prior])
 
 
 # ---- unconstrained reference: the 13 combinations the 5-state gains depend on --------------
@@ -197,13 +212,15 @@ def _solve(res, jac, x0, lo, hi, max_nfev=200):
 
 
 def fit(starts: int = 4, seed: int = 0):
-    res = jax.jit(residuals)
-    jac = jax.jit(jax.jacrev(residuals))
+    res = jax.jit(objective)
+    jac = jax.jit(jax.jacrev(objective))
     rng = np.random.default_rng(seed)
     best = None
     for k in range(starts):
-        x0 = X0 if k == 0 else LO + (HI - LO) * np.clip(
-            (X0 - LO) / (HI - LO) + 0.15 * rng.standard_normal(len(X0)), 0.02, 0.98)
+        while True:  # starts without a balance point at some set point are resampled
+            x0 = X0 if k == 0 else LO + (HI - LO) * rng.uniform(0.05, 0.95, len(X0))
+            if np.all(np.isfinite(np.asarray(res(jnp.asarray(x0))))):
+                break
         sol = _solve(res, jac, x0, LO, HI)
         print(f"  start {k}: cost {sol.cost:.4g}", flush=True)
         if best is None or sol.cost < best.cost:
@@ -216,7 +233,10 @@ def identifiability(jac, theta):
     J = np.asarray(jac(jnp.asarray(theta)))
     scale = np.where(np.abs(theta) > 1e-3, np.abs(theta), 1.0)
     U, s, Vt = np.linalg.svd(J * scale, full_matrices=False)
-    cov = np.linalg.pinv((J.T @ J))  # residual unit = 0.05 / 1 sigma-ish: rounding half-step
+    keep = s > 1e-10 * s[0]
+    # covariance of theta for unit residual noise, restricted to the informative directions
+    Vs = Vt[keep] / (s[keep][:, None] / 1.0)
+    cov = (Vs.T @ Vs) * np.outer(scale, scale)
     return s, Vt, cov
 
 
@@ -294,13 +314,18 @@ def report(theta, res, jac):
             "rms_dK": float(np.sqrt(np.mean(dK**2))),
             "print_rounding": PRINT_STEP / 2,
         },
-        "fitted": {n: round(float(v), 6) for n, v in zip(NAMES, theta)},
-        "fitted_std_at_rounding_noise": {n: float(v) for n, v in zip(NAMES, std)},
+        "fitted": {n: float(v) for n, v in zip(NAMES, theta)},
+        "fitted_std": {
+            "note": "1 sigma for independent gain errors of 0.05 (the rounding half-step); "
+                    "directions with singular value < 1e-10 (no information at all) are left out",
+            **{n: float(v) for n, v in zip(NAMES, std)},
+        },
         "fixed": {**FIXED, "cylinder": CYL},
         "actuator": act,
         "equilibria": eqs,
         "identifiability": {
-            "note": "singular values of d(residual)/d(log-scaled params), residual unit 0.05",
+            "note": "singular values of d(residual)/d(log theta) (each parameter scaled by its "
+                "value), residual unit 0.05; weak directions: singular value < 1 % of the largest",
             "singular_values": [float(v) for v in s],
             "weak_directions": weak,
         },
@@ -328,7 +353,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     path = os.path.join(args.out, "result.json")
     if args.verify:
-        from jaxacrobot.model.robot import ROBOT_KP_5STATE, robot
+        from jaxacrobot.model.robot import ROBOT_KP_5STATE, robot  # noqa: F401
         with open(path) as fh:
             saved = json.load(fh)
         K = np.asarray(gains5(robot(kp=ROBOT_KP_5STATE)))
@@ -337,8 +362,9 @@ def main(argv=None) -> int:
                           float(np.max(np.abs(K - K5_PAPER)))}))
         return 0 if diff < 1e-3 else 1
     t0 = time.time()
-    sol, res, jac = fit(args.starts, args.seed)
-    pp, rep = report(sol.x, res, jac)
+    sol, _, _ = fit(args.starts, args.seed)
+    pp, rep = report(sol.x, jax.jit(residuals), jax.jit(jax.jacrev(residuals)))
+    rep["mass_prior"] = {"centre_kg": MASS_PRIOR, "weight": PRIOR_WEIGHT}
     uc = unconstrained_combos(combos_of(pp, float(sol.x[NAMES.index("cyl_offset")])))
     uc_K = np.asarray(_combo_gains(jnp.asarray(uc.x)))
     rep["unconstrained_combinations"] = {

@@ -10,6 +10,7 @@ of the force error with the law matched, kp / (s + kp) for the small-signal forc
 import dataclasses
 import math
 
+import control as ct
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -123,8 +124,9 @@ def test_actuator_is_a_pytree_inside_params():
 def test_torque_lag_converges_to_ideal_torque_as_one_over_kp():
     p = dataclasses.replace(model.wheeled(0.625), actuator=ACT)
     x_eq, u_eq = model.upright(p)
-    # a stabilizing state feedback of the 4-state model (Q = I, R = 1 LQR, rounded)
-    K = jnp.array([-149.0, -66.7, -74.1, -36.9])
+    # a stabilizing state feedback of the 4-state model (Q = I, R = 1 LQR, python-control)
+    A, B = jax.jacfwd(model.dynamics, argnums=(1, 2))(p, x_eq, u_eq)
+    K = jnp.asarray(ct.lqr(np.asarray(A), np.asarray(B)[:, None], np.eye(4), 1.0)[0][0])
     x0 = x_eq + jnp.array([0.08, -0.1, 0.0, 0.0])
     dt, n = 5e-4, 3000
     law = lambda x: u_eq - K @ (x[:4] - x_eq)

@@ -601,13 +601,17 @@ def force_bandwidth(
     B = jax.jacfwd(f, argnums=1)(z0, F_d0)  # (2,) Pa/(s N)
     C = jnp.stack([act.A1, -act.A2])  # F = C P + const
 
+    cdt = jnp.complex128 if A.dtype == jnp.float64 else jnp.complex64
+    Ac, Bc, Cc = A.astype(cdt), B.astype(cdt), C.astype(cdt)
+    eye = jnp.eye(2, dtype=cdt)
+
     def gain(w):
-        G = C @ jnp.linalg.solve(1j * w * jnp.eye(2) - A.astype(jnp.complex128), B.astype(jnp.complex128))
-        return jnp.abs(G)
+        s = jax.lax.complex(jnp.zeros_like(w), w)  # j w
+        return jnp.abs(Cc @ jnp.linalg.solve(s * eye - Ac, Bc))
 
     # A is singular: the total air mass (P1 V1 + P2 V2 at rest) is a mode at s = 0 that the
     # loop neither excites nor sees, so the "DC" gain is taken at a frequency far below kp.
-    dc = gain(1e-6)
+    dc = gain(1e-6 * jnp.ones_like(A[0, 0]))
     target = dc / jnp.sqrt(2.0)
 
     # the gain is monotonic for this 2-state low-pass; bracket then bisect in log w
@@ -617,7 +621,8 @@ def force_bandwidth(
         above = gain(mid) > target
         return jnp.where(above, mid, lo), jnp.where(above, hi, mid)
 
-    lo, hi = jax.lax.fori_loop(0, 200, body, (jnp.asarray(1e-3), jnp.asarray(1e7)))
+    w0 = jnp.ones_like(A[0, 0])
+    lo, hi = jax.lax.fori_loop(0, 200, body, (1e-3 * w0, 1e7 * w0))
     w_bw = jnp.sqrt(lo * hi)
     V1, V2 = chamber_volumes(act, piston_position(act, q2))
     slew = act.valve_max * act.k1 * (act.A1 / V1 + act.A2 / V2)

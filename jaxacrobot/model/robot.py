@@ -2,14 +2,12 @@
 
 Three plant fidelities share one mechanical model (:func:`jaxacrobot.model.dynamics`):
 
-=============  =====  ============================================  =============================
-fidelity       n      state                                          input ``tau_cmd`` (N m)
-=============  =====  ============================================  =============================
-``"ideal"``    4      ``[q1, q2, q1dot, q2dot]``                     joint torque itself
-``"lag"``      5      ``[q1, q2, q1dot, q2dot, tau2]``               ``u = J F_d`` (eq. 5 corrected)
-``"pneumatic"`` 6     ``[q1, q2, q1dot, q2dot, P1, P2]`` (Pa)        ``F_d = tau_cmd / J(q2)`` into
-                                                                     the force law (eq. 11)
-=============  =====  ============================================  =============================
+* ``"ideal"``: 4 states ``[q1, q2, q1dot, q2dot]``; the command is the joint torque.
+* ``"lag"``: 5 states ``[q1, q2, q1dot, q2dot, tau2]``; the command is ``u = J F_d`` and the
+  torque follows eq. (5), corrected.
+* ``"pneumatic"``: 6 states ``[q1, q2, q1dot, q2dot, P1, P2]`` (Pa, absolute); the command
+  becomes ``F_d = tau_cmd / J(q2)`` for the force law (eq. 11, corrected) and
+  ``tau2 = J (P1 A1 - P2 A2 - P0 A0)``.
 
 :func:`plant_vector_field` returns ``f(x, tau_cmd)`` for any of them; it plugs into
 :func:`jaxacrobot.sim.rollout` and :func:`jaxacrobot.control.controllers.closed_loop`.
@@ -17,7 +15,6 @@ fidelity       n      state                                          input ``tau
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import Callable, NamedTuple
 
@@ -210,15 +207,16 @@ def plant_state(
 #: Force-loop rate of the tuned loop (1/s): the paper's ~10 Hz bandwidth (Sec. VI).
 ROBOT_KP_FAST = 2 * math.pi * 10.0
 #: Force-loop rate (1/s) implied by the printed 5-state LQR gains (Sec. IV/VII-A: "we turned
-#: kp down significantly"); fitted in experiments/results/robot_fit/result.json.
-ROBOT_KP_5STATE = float("nan")  # filled below from the adopted fit
+#: kp down significantly"); fitted in experiments/results/robot_fit/result.json (0.59 Hz).
+ROBOT_KP_5STATE = 3.6835499141127914
 
 #: The paper's 5-state LQR weights (Sec. IV): Q = diag(15, 15, 1, 1, 1), R = 0.1.
 PAPER_Q5 = (15.0, 15.0, 1.0, 1.0, 1.0)
 PAPER_R5 = 0.1
-#: 4-state weights (diagonal Q, R) used by default for the ideal-torque design; see
-#: docs/robot.md for how they relate to the paper's 4-state gain.
-ROBOT_Q4 = (15.0, 15.0, 1.0, 1.0)
+#: 4-state weights for the ideal-torque design. The paper prints the gain
+#: [11.93 17.26 6.58 4.0716] but no Q, R; on the fitted model at q1 = 45 deg this diagonal Q
+#: (R = 0.1, q4 -> 0) is the closest diagonal choice, reproducing it to 1 % (result.json "k4").
+ROBOT_Q4 = (0.848, 0.307, 0.511, 0.0)
 ROBOT_R4 = 0.1
 
 
@@ -233,18 +231,24 @@ def robot_actuator(kp: float = ROBOT_KP_FAST, **overrides) -> PneumaticActuator:
 
 
 def robot(kp: float = ROBOT_KP_FAST, **overrides) -> AcrobotParams:
-    """The paper's pneumatic wheeled Acrobot (Berkemeier et al., Figs. 1, 5, 6).
+    """The paper's pneumatic wheeled Acrobot (Figs. 1, 5, 6), with plausible fitted values.
 
-    The paper prints no dimensions. These values are plausible SI values for a ~1 m tall
-    aluminium lab robot, with the mechanical unknowns fitted by least squares through the
-    differentiable LQR to the paper's printed 5-state gains (Sec. IV) and the cylinder
-    linkage chosen so the balance poses at q1 = 30, 45 and 60 deg lie inside its stroke.
-    The reasoning, the fit's residual and what the gains do and do not pin down are in
-    docs/robot.md and experiments/results/robot_fit/result.json.
+    The paper prints no dimensions. This is a ~1 m aluminium lab robot: a 5 kg link 1 carrying
+    a wheel/arc of radius r = 0.281 m (joint 2 sits 0.169 m above the contact point at upright,
+    0.112 m below the wheel centre; link 1's centre of mass near the wheel centre, offset by
+    alpha1), and a 5.6 kg body (centre of mass 0.10 m above joint 2, radius of gyration 0.30 m).
+    Its unknowns (masses, centres of mass, inertias, damping, the 5-state loop rate and the
+    cylinder offset) were fitted by bounded least squares through the differentiable LQR to the
+    printed 5-state gains (Sec. IV; max |dK| = 0.126, rms 0.074, print rounding 0.05). The
+    balance poses at q1 = 30, 45, 60 deg have q2 = 25.6, 23.3, 21.4 deg, inside the cylinder's
+    stroke. Reasoning, bounds and identifiability: docs/robot.md and
+    experiments/results/robot_fit/result.json.
 
     Args:
-        kp: force-loop rate (1/s) of the actuator; the tuned loop (10 Hz) by default. The
-            printed 5-state gains imply the slower :data:`ROBOT_KP_5STATE`.
+        kp: force-loop rate (1/s) of the actuator: by default the tuned 10 Hz loop of Sec. VI
+            (:data:`ROBOT_KP_FAST`). The printed 5-state gains imply the slower loop
+            :data:`ROBOT_KP_5STATE` (3.68 1/s): ``robot_lqr(robot(kp=ROBOT_KP_5STATE), q1)``
+            reproduces them.
         **overrides: any :class:`AcrobotParams` field (``actuator=`` replaces the actuator).
 
     Returns:
@@ -254,9 +258,42 @@ def robot(kp: float = ROBOT_KP_FAST, **overrides) -> AcrobotParams:
     return AcrobotParams(**{**fields, **overrides})
 
 
-# Adopted values; see docs/robot.md (filled from experiments/results/robot_fit/result.json).
-_ROBOT_LINKS: dict = {}
-_ROBOT_ACTUATOR: dict = {}
+# Adopted values: experiments/fit_robot.py -> experiments/results/robot_fit/result.json
+# ("fitted": gains residual max |dK| = 0.126, rms 0.074 against a print rounding of 0.05).
+# m1, k1 = sqrt(I1/m1) and lc1 ended on the bounds of the plausibility box (docs/robot.md).
+_ROBOT_K1 = 0.1999999624538362  # m: radius of gyration of link 1 (bound of the box: 0.2 m)
+_ROBOT_K2 = 0.2963563970699351  # m: radius of gyration of link 2
+_ROBOT_LINKS = {
+    "m1": 4.999999999999998,  # kg: wheel/arc, leg frame, cylinder barrel (bound of the box)
+    "m2": 5.595225743614004,  # kg: body: valve, manifold, electronics
+    "l1": 0.16868676490142814,  # m: contact point at upright (joint 1) to joint 2
+    "l2": 0.6,  # m: drawing only
+    "lc1": 0.02000009045260547,  # m: link-1 COM lies l1 - lc1 = 0.149 m from joint 2 ...
+    "alpha1": 2.910229194838936,  # rad: ... at 166.7 deg: beyond joint 2, near the wheel centre
+    "lc2": 0.09954967837720854,  # m
+    "I1": 4.999999999999998 * _ROBOT_K1**2,  # kg m^2 (0.200)
+    "I2": 5.595225743614004 * _ROBOT_K2**2,  # kg m^2 (0.491)
+    "g": 9.8,  # m/s^2
+    "r": 0.28054116421509784,  # m: wheel/arc radius; its centre lies 0.112 m beyond joint 2
+    "b1": 0.6632887144462428,  # N m s/rad: rolling friction
+    "b2": 2.07535211193044,  # N m s/rad: joint and cylinder-seal friction
+}
+# Cylinder linkage: mounts C = 0.08 m (link 2) and F = 0.25 m (link 1) as right triangles
+# (C = hypot(A, B), F = hypot(D, E)) with d = 0.2 rad and the fitted offset a - d = 0.644 rad;
+# S0 and stroke span q2 in [-0.2, 1.2] rad with 2 mm to spare at each end. Bore, rod, dead
+# volumes, supply and valve are the PneumaticActuator defaults (27/10 mm, 6 bar, 4 g/s).
+_ROBOT_ACTUATOR = {
+    "A": 0.059809866072512645,
+    "B": 0.05312984020668706,
+    "C": 0.08,
+    "D": 0.049667332698765304,
+    "E": 0.2450166444603104,
+    "F": 0.25,
+    "S0": 0.17907059074895915,
+    "stroke": 0.10526085607479335,
+    "q2_min": -0.2,
+    "q2_max": 1.2,
+}
 
 
 # ---------------------------------------------------------------------------------------
