@@ -319,6 +319,73 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+def _cmd_export(args) -> int:
+    from pathlib import Path
+
+    from jaxacrobot.export import export_from_config
+    from jaxacrobot.runtime import write_artifact
+
+    _setup_jax()
+    cfg = _load_config(args.config)
+    if args.method not in ("zoh", "tustin"):
+        raise UsageError(f"--method: expected zoh or tustin, got {args.method!r}")
+    if not args.dt > 0:
+        raise UsageError(f"--dt: must be > 0, got {args.dt}")
+    try:
+        doc = export_from_config(cfg, dt=args.dt, method=args.method)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    out = Path(args.out)
+    if out.is_dir():
+        raise UsageError(f"--out: {out} is a directory; name the artifact file")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    digest = write_artifact(doc, out)
+    print(f"{cfg.name or args.config}: {doc['controller']['kind']} ({doc['actuator']['mode']}), "
+          f"dt {args.dt:g} s -> {out} (sha256 {digest[:12]})")
+    return 0
+
+
+def _cmd_emulate(args) -> int:
+    import dataclasses as dc
+
+    import numpy as np
+
+    from jaxacrobot.config import ConfigError
+    from jaxacrobot.emulator import Emulator, Link
+    from jaxacrobot.emulator.config import load_emulator_config
+    from jaxacrobot.emulator.server import serve_udp
+
+    _setup_jax()
+    try:
+        cfg = load_emulator_config(args.config)
+    except ConfigError as err:
+        raise UsageError(str(err)) from None
+    over = {k: v for k, v in (("port", args.port), ("runtime_port", args.peer_port),
+                              ("duration_s", args.duration)) if v is not None}
+    cfg = dc.replace(cfg, **over)
+    if not 0 <= cfg.port <= 65535 or not 0 < cfg.runtime_port <= 65535:
+        raise UsageError("--port/--peer-port: not a port number")
+    p = cfg.robot()
+    emu = Emulator(p, cfg.initial_state(p), cfg.dt, mode=cfg.mode, faults=cfg.faults,
+                   seed=cfg.seed, substeps=cfg.substeps)
+    link = Link(cfg.faults, np.random.default_rng(cfg.seed + 1))
+    emu.warm_up()  # jit-compile before the handshake
+
+    def ready(addr):
+        print(json.dumps({"event": "ready", "bind": list(addr),
+                          "peer": [cfg.host, cfg.runtime_port]}), flush=True)
+
+    try:
+        res = serve_udp(emu, link, bind=(cfg.host, cfg.port), peer=(cfg.host, cfg.runtime_port),
+                        duration_s=cfg.duration_s, pacing=cfg.pacing, on_ready=ready)
+    except (OSError, TimeoutError) as err:
+        raise UsageError(str(err)) from None
+    if args.log:
+        np.savez(args.log, **res["log"])
+    print(json.dumps({"event": "stopped", **res["stats"]}), flush=True)
+    return 0
+
+
 def _build_parser() -> argparse.ArgumentParser:
     from jaxacrobot import __version__
 
@@ -349,6 +416,21 @@ def _build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", required=True, help="output directory, one folder per config")
     rep.add_argument("--configs", default=None, help="folder of the paper configs (default: experiments/configs)")
     rep.set_defaults(func=_cmd_reproduce)
+
+    exp = sub.add_parser("export", help="runtime controller artifact (JSON) of a robot config")
+    exp.add_argument("config", help="experiment config (TOML) with the robot preset, as for roa")
+    exp.add_argument("--out", required=True, help="artifact file to write, e.g. controller.json")
+    exp.add_argument("--dt", type=float, default=0.001, help="controller period, s (default 0.001)")
+    exp.add_argument("--method", default="zoh", help="discretization of a dynamic controller: zoh|tustin")
+    exp.set_defaults(func=_cmd_export)
+
+    emu = sub.add_parser("emulate", help="play the robot over the runtime's UDP protocol")
+    emu.add_argument("config", help="emulator config (TOML): set point, faults, seed, duration")
+    emu.add_argument("--port", type=int, default=None, help="the robot's UDP port (default: config)")
+    emu.add_argument("--peer-port", type=int, default=None, help="the runtime's UDP port (default: config)")
+    emu.add_argument("--duration", type=float, default=None, help="robot time to run, s (default: config)")
+    emu.add_argument("--log", default=None, help="write the per-period log (.npz)")
+    emu.set_defaults(func=_cmd_emulate)
     return parser
 
 
