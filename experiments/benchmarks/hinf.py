@@ -1,0 +1,144 @@
+"""Benchmark: jaxacrobot's pure-JAX H-infinity synthesis vs python-control's ``hinfsyn``.
+
+The plant is the paper's (Sec. V): the robot preset linearized at 30..60 deg, the
+midpoint/half-range uncertainty model and the default weights (19 states, 8 exogenous
+inputs, 1 control, 5 performance outputs, 4 measurements).
+
+Measured in one run, on the same plants:
+
+* one synthesis: ``jax.jit`` of ``hinfsyn`` (gamma bisection + central controller at
+  1.01 gamma_opt), cold (first call, compile included) and warm (median), against
+  ``control.hinfsyn`` (SLICOT SB10AD via slycot, median);
+* a batch of cutoff settings (a 4 x 4 x 4 x 4 grid of fc1, fc2, fh, fn = 256 plants):
+  ``jax.jit(jax.vmap(...))`` from the cutoffs (plant construction included), cold and warm,
+  against a Python loop of ``control.hinfsyn`` over the same, prebuilt plants;
+
+and reports the largest relative difference between the two gamma_opt estimates. Prints
+one JSON line. Run from the repository root: ``python experiments/benchmarks/hinf.py``
+(``--settings-per-axis 2`` for a quick 16-plant run).
+"""
+
+import os
+
+# Small-matrix LAPACK calls are fastest single-threaded, and OpenBLAS's own thread pool
+# fights XLA's for the cores; one BLAS thread for both sides. Must precede numpy's import.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import itertools  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import platform  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _median_time(fn, repeats):
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--settings-per-axis", type=int, default=4, help="grid points per cutoff (4 -> 256)")
+    ap.add_argument("--repeats", type=int, default=5, help="warm repetitions of the single synthesis")
+    args = ap.parse_args()
+
+    jax.config.update("jax_enable_x64", True)
+    import control
+
+    from jaxacrobot import model
+    from jaxacrobot.control.hinf import hinfsyn
+    from jaxacrobot.control.uncertain import generalized_plant, uncertain_linearization
+    from jaxacrobot.control.weights import Weights
+
+    unc = uncertain_linearization(model.robot(), math.radians(30.0), math.radians(60.0), 7)
+    P = generalized_plant(unc, Weights())
+    Pn = tuple(np.asarray(M) for M in P)
+    G = control.ss(*Pn)
+
+    # --- one synthesis -------------------------------------------------------------
+    syn = jax.jit(lambda A, B, C, D: hinfsyn((A, B, C, D), 4, 1, check=False))
+    t = time.perf_counter()
+    res = jax.block_until_ready(syn(*P))
+    jax_cold = time.perf_counter() - t
+    jax_warm = _median_time(lambda: jax.block_until_ready(syn(*P)), args.repeats)
+    slycot_out = {}
+
+    def run_slycot():
+        slycot_out["gam"] = control.hinfsyn(G, 4, 1)[2]
+
+    slycot_single = _median_time(run_slycot, max(1, min(args.repeats, 3)))
+    gam_single = slycot_out["gam"]
+
+    # --- a batch of cutoff settings ---------------------------------------------------
+    k = args.settings_per_axis
+    axes = (
+        np.geomspace(0.5, 2.0, k),  # fc1 (Hz)
+        np.geomspace(0.5, 2.0, k),  # fc2 (Hz)
+        np.geomspace(2.5, 10.0, k),  # fh (Hz)
+        np.geomspace(5.0, 20.0, k),  # fn (Hz)
+    )
+    grid = np.array(list(itertools.product(*axes)))  # (k^4, 4)
+
+    def one(c):
+        r = hinfsyn(generalized_plant(unc, Weights(fc1=c[0], fc2=c[1], fh=c[2], fn=c[3])), 4, 1, check=False)
+        return r.gamma_opt, r.ok
+
+    batch = jax.jit(jax.vmap(one))
+    gj = jnp.asarray(grid)
+    t = time.perf_counter()
+    g_jax, ok = jax.block_until_ready(batch(gj))
+    vmap_cold = time.perf_counter() - t
+    vmap_warm = _median_time(lambda: jax.block_until_ready(batch(gj)), 3)
+
+    plants = [
+        tuple(np.asarray(M) for M in generalized_plant(unc, Weights(*map(float, c)))) for c in grid
+    ]
+    t = time.perf_counter()
+    g_ref = np.array([control.hinfsyn(control.ss(*pl), 4, 1)[2] for pl in plants])
+    loop_time = time.perf_counter() - t
+
+    g_jax = np.asarray(g_jax)
+    rel = np.abs(g_jax / g_ref - 1)
+    out = {
+        "benchmark": "hinf",
+        "plant": "robot() linearized at 30..60 deg, default weights (19 states)",
+        "backend": jax.default_backend(),
+        "cpu": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "loadavg_1min": round(os.getloadavg()[0], 2),
+        "single": {
+            "jax_jit_cold_s": round(jax_cold, 4),
+            "jax_jit_warm_median_s": round(jax_warm, 5),
+            "control_hinfsyn_median_s": round(slycot_single, 4),
+            "speedup_warm": round(slycot_single / jax_warm, 2),
+            "gamma_opt_jax": float(res.gamma_opt),
+            "gamma_slycot": float(gam_single),
+            "gamma_rel_diff": float(abs(float(res.gamma_opt) / gam_single - 1)),
+            "ok": bool(res.ok),
+        },
+        "batch": {
+            "settings": int(len(grid)),
+            "jax_jit_vmap_cold_s": round(vmap_cold, 3),
+            "jax_jit_vmap_warm_median_s": round(vmap_warm, 4),
+            "control_hinfsyn_loop_s": round(loop_time, 3),
+            "speedup_warm": round(loop_time / vmap_warm, 2),
+            "max_gamma_rel_diff": float(np.max(rel)),
+            "all_ok": bool(np.all(np.asarray(ok))),
+            "gamma_range": [float(np.min(g_jax)), float(np.max(g_jax))],
+        },
+    }
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
