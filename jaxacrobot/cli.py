@@ -290,6 +290,21 @@ def _cmd_response(args) -> int:
     return 0
 
 
+def _cmd_tune(args) -> int:
+    from jaxacrobot.config import ConfigError
+
+    _setup_jax()
+    from jaxacrobot import tune
+
+    try:
+        doc = tune.main(args.config, args.out)
+    except ConfigError as err:
+        raise UsageError(str(err)) from None
+    before, after = doc.get("count_before"), doc.get("count_after")
+    print(f"tune {args.config}: exact count {before} -> {after} of {doc.get('total')} -> {args.out}")
+    return 0
+
+
 def paper_configs_dir():
     """experiments/configs of the source tree this package runs from (editable install)."""
     from pathlib import Path
@@ -411,6 +426,11 @@ def _build_parser() -> argparse.ArgumentParser:
     resp.add_argument("--push", type=float, default=0.5, help="initial link-1 velocity, rad/s (default 0.5)")
     resp.add_argument("--duration", type=float, default=5.0, help="simulated time, s (default 5)")
     resp.set_defaults(func=_cmd_response)
+
+    tn = sub.add_parser("tune", help="gradient-based tuning of a design, verified by exact ROA counts")
+    tn.add_argument("config", help="tuning config (TOML), e.g. experiments/configs/tune_lqr_spong.toml")
+    tn.add_argument("--out", required=True, help="output directory: result.json, history.csv, figures")
+    tn.set_defaults(func=_cmd_tune)
 
     rep = sub.add_parser("reproduce", help="every paper ROA map (Figs. 2, 3 and the r = 3/4 m LQR)")
     rep.add_argument("--out", required=True, help="output directory, one folder per config")

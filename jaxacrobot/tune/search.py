@@ -1,0 +1,96 @@
+"""Derivative-free baseline: random search with the gradient run's number of simulations.
+
+Candidates are drawn uniformly in the parametrization's box (``bounds()``, in ``theta``
+units: log-uniform weights, uniform radius). The gain bound is checked before simulating
+(an LQR solve costs nothing next to a simulation), so only feasible candidates are
+simulated and counted; the best is chosen by the same rule as the gradient run's
+(:func:`~jaxacrobot.tune.optimize.select_best`), on the same surrogate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxacrobot.tune.objective import Problem, constraint_names
+from jaxacrobot.tune.optimize import _row, evaluate_fn, select_best, theta_of_row
+
+__all__ = ["SearchResult", "random_search"]
+
+
+@dataclasses.dataclass
+class SearchResult:
+    """Attributes: rows (one per simulated candidate), best (index or None), theta_best, draws
+    (candidates drawn, feasible or not)."""
+
+    rows: list
+    best: int | None
+    theta_best: dict | None
+    draws: int
+
+
+@functools.lru_cache(maxsize=16)
+def _synthesis_fn(par) -> Callable:
+    """Jitted ``theta -> (||K||_2, ok)``: the feasibility check before a simulation."""
+
+    @jax.jit
+    def synth(theta):
+        d = par.build(theta)
+        K = jnp.ravel(d.controller.K)
+        return jnp.sqrt(jnp.sum(K * K)), d.ok
+
+    return synth
+
+
+def random_search(
+    problem: Problem,
+    simulations: int,
+    *,
+    seed: int,
+    temperature: float,
+    progress: Callable[[int, int, dict], None] | None = None,
+    max_draws: int | None = None,
+) -> SearchResult:
+    """Simulate ``simulations`` feasible random candidates; return them and the best.
+
+    Args:
+        problem: the tuning problem (its surrogate and constraint).
+        simulations: number of grid simulations (the gradient run's ``iterations + 1``).
+        seed: numpy generator seed.
+        temperature: temperature of the recorded soft count (the gradient run's last).
+        progress: ``progress(done, total, row)``.
+        max_draws: give up after this many draws (default ``200 * simulations``).
+    """
+    par = problem.parametrization
+    cnames = constraint_names(problem)
+    box = par.bounds()
+    names = sorted(box)
+    rng = np.random.default_rng(seed)
+    gmax = problem.constraint.gain_norm_max
+
+    synth = _synthesis_fn(par)
+    ev_fn = evaluate_fn(problem)
+    lam = np.zeros(len(cnames))  # numpy inputs throughout: one compile-cache entry (see optimize)
+    rows, draws = [], 0
+    max_draws = 200 * max(1, simulations) if max_draws is None else max_draws
+    while len(rows) < simulations and draws < max_draws:
+        draws += 1
+        theta = {n: np.asarray(rng.uniform(*box[n]), dtype=np.float64) for n in names}
+        norm, ok = synth(theta)
+        if not bool(ok) or (gmax is not None and float(norm) > gmax):
+            continue
+        t0 = time.perf_counter()
+        ev = ev_fn(theta, np.asarray(temperature, dtype=np.float64), lam)
+        row = _row(problem, len(rows), temperature, 0.0, ev, None, lam, theta, cnames, time.perf_counter() - t0)
+        row["draws"] = draws
+        rows.append(row)
+        if progress is not None:
+            progress(len(rows), simulations, row)
+    best = select_best(problem, rows) if rows else None
+    return SearchResult(rows, best, None if best is None else theta_of_row(rows[best]), draws)
