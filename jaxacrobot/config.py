@@ -292,22 +292,26 @@ def parse_roa_config(doc: dict) -> RoaConfig:
     )
 
 
-def load_roa_config(path) -> RoaConfig:
-    """Read and validate an ROA config file.
-
-    Raises:
-        ConfigError: unreadable file, bad TOML, or a bad key/value (named).
-    """
+def read_toml(path) -> dict:
+    """Read a TOML file; unreadable files and bad TOML raise :class:`ConfigError`."""
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as err:
         raise ConfigError(f"{path}: cannot read ({err.strerror})") from None
     try:
-        doc = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: invalid TOML ({err})") from None
-    return parse_roa_config(doc)
+
+
+def load_roa_config(path) -> RoaConfig:
+    """Read and validate an ROA config file.
+
+    Raises:
+        ConfigError: unreadable file, bad TOML, or a bad key/value (named).
+    """
+    return parse_roa_config(read_toml(path))
 
 
 def _toml_value(v) -> str:

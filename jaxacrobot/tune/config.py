@@ -62,8 +62,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import tomllib
-from pathlib import Path
 
 from jaxacrobot.config import (
     DEFAULT_DT,
@@ -80,6 +78,7 @@ from jaxacrobot.config import (
     _positive,
     _table,
     _toml_value,
+    read_toml,
 )
 from jaxacrobot.tune.objective import Constraint, Goal
 from jaxacrobot.tune.optimize import OptimizerSpec
@@ -357,16 +356,7 @@ def load_tune_config(path) -> TuneConfig:
     Raises:
         ConfigError: unreadable file, bad TOML, or a bad key/value (named).
     """
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot read ({err.strerror})") from None
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: invalid TOML ({err})") from None
-    return parse_tune_config(doc)
+    return parse_tune_config(read_toml(path))
 
 
 def tune_to_toml(cfg: TuneConfig) -> str:
