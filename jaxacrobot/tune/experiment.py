@@ -408,17 +408,8 @@ def _result_doc(cfg, problem, designs, rows, rs_doc, codesign, timing) -> dict:
     grids = [_grid_name(s) for s in cfg.verify.grids_deg]
     baselines = {k.split(":", 1)[1]: v for k, v in designs.items() if k.startswith("baseline:")}
     rs = designs.get("random_search")
-    comparison = {}
-    for g in grids:
-        after = top["count"][g]
-        comparison[g] = {
-            "tuned": after,
-            "start": designs["start"]["count"][g],
-            **{f"baseline:{n}": b["count"][g] for n, b in baselines.items()},
-            **({"random_search": rs["count"][g]} if rs else {}),
-            "tuned_beats_all_baselines": bool(all(after > b["count"][g] for b in baselines.values())),
-            "tuned_beats_random_search": bool(rs is not None and after > rs["count"][g]),
-        }
+    comparison = comparison_table(designs, reported, grids, cfg.goal.kind, cfg.goal.coverage,
+                                  {g: maps_total(st) for g, st in zip(grids, cfg.verify.grids_deg)})
     n_grad = sum(1 for r in rows)
     return {
         "name": cfg.name,
@@ -455,6 +446,7 @@ def _result_doc(cfg, problem, designs, rows, rs_doc, codesign, timing) -> dict:
                                                   "draws": rs_doc["draws"], "seed": cfg.seed},
         "gradient_simulations": n_grad,
         "codesign": codesign,
+        "bisected": designs.get("bisected"),
         "comparison": comparison,
         "history_summary": {"iterations": cfg.optimizer.iterations,
                             "selected_iteration": designs["tuned"].get("iteration"),
@@ -463,6 +455,43 @@ def _result_doc(cfg, problem, designs, rows, rs_doc, codesign, timing) -> dict:
                                              if r.get("exact_count", "") != ""]},
         "timing_s": timing,
     }
+
+
+def comparison_table(designs: dict, reported: str, grids: list, goal: str, coverage: float, totals: dict) -> dict:
+    """Exact counts side by side, and whether the reported design beats each other design.
+
+    ``designs`` maps ``start``, ``tuned``, ``random_search``, ``baseline:<name>`` (and
+    ``bisected``) to entries with ``count`` ``{grid: n}``, ``model`` and ``feasible``. For
+    ``min_radius`` the radii are compared too: a design qualifies on a grid when it is
+    feasible and covers ``coverage`` of it.
+    """
+    top = designs[reported]
+    others = {k: v for k, v in designs.items() if k != reported and v is not None}
+    base = {k: v for k, v in others.items() if k.startswith("baseline:")}
+    rs = others.get("random_search")
+    out = {}
+    for g in grids:
+        after = top["count"][g]
+        out[g] = {
+            reported: after,
+            **{k: v["count"][g] for k, v in others.items()},
+            "reported_beats_all_baselines": bool(base) and all(after > b["count"][g] for b in base.values()),
+            "reported_beats_random_search": rs is not None and after > rs["count"][g],
+        }
+    if goal == "min_radius":
+        rad = {}
+        for k, v in {reported: top, **others}.items():
+            rad[k] = {"r": v["model"]["r"], "feasible": v["feasible"],
+                      "covers": {g: bool(v["count"][g] >= coverage * totals[g]) for g in grids}}
+        g0 = grids[0]
+        ok = lambda k: rad[k]["feasible"] and rad[k]["covers"][g0]
+        if rs is not None and ok("random_search") and ok("tuned"):
+            rad["gradient_r_minus_random_search_r"] = rad["tuned"]["r"] - rad["random_search"]["r"]
+        rad["note"] = ("radius of the gradient run (tuned) and of the random search, both chosen on the "
+                       "surrogate; 'bisected' refines the tuned weights' radius with exact sweeps, a step the "
+                       "random search did not get")
+        out["radius"] = rad
+    return out
 
 
 def maps_total(step: float) -> int:
