@@ -9,9 +9,13 @@ Measured in one run, on the same plants:
 * one synthesis: ``jax.jit`` of ``hinfsyn`` (gamma bisection + central controller at
   1.01 gamma_opt), cold (first call, compile included) and warm (median), against
   ``control.hinfsyn`` (SLICOT SB10AD via slycot, median);
-* a batch of cutoff settings (a 4 x 4 x 4 x 4 grid of fc1, fc2, fh, fn = 256 plants):
-  ``jax.jit(jax.vmap(...))`` from the cutoffs (plant construction included), cold and warm,
-  against a Python loop of ``control.hinfsyn`` over the same, prebuilt plants;
+* a batch of cutoff settings (a 4 x 4 x 4 x 4 grid of fc1, fc2, fh, fn = 256 plants): one
+  jitted program from the cutoffs (plant construction included) that vmaps the synthesis
+  in chunks of 32 (``lax.map(..., batch_size=32)``), cold and warm, against a Python loop
+  of ``control.hinfsyn`` over the same, prebuilt plants. Chunks, because a single vmap over
+  ~100 or more of these plants intermittently hangs XLA's CPU runtime (jax 0.10.2; all
+  worker threads idle in the Eigen pool, as in PyAutoFit issue #1528 / jax #24219);
+  ``--chunk 0`` runs one unchunked vmap;
 
 and reports the largest relative difference between the two gamma_opt estimates. Prints
 one JSON line. Run from the repository root: ``python experiments/benchmarks/hinf.py``
@@ -50,6 +54,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--settings-per-axis", type=int, default=4, help="grid points per cutoff (4 -> 256)")
     ap.add_argument("--repeats", type=int, default=5, help="warm repetitions of the single synthesis")
+    ap.add_argument("--chunk", type=int, default=32, help="vmap chunk size (0: one vmap over all)")
     args = ap.parse_args()
 
     jax.config.update("jax_enable_x64", True)
@@ -93,7 +98,10 @@ def main():
         r = hinfsyn(generalized_plant(unc, Weights(fc1=c[0], fc2=c[1], fh=c[2], fn=c[3])), 4, 1, check=False)
         return r.gamma_opt, r.ok
 
-    batch = jax.jit(jax.vmap(one))
+    if args.chunk and args.chunk < len(grid):
+        batch = jax.jit(lambda g: jax.lax.map(one, g, batch_size=args.chunk))
+    else:
+        batch = jax.jit(jax.vmap(one))
     gj = jnp.asarray(grid)
     t = time.perf_counter()
     g_jax, ok = jax.block_until_ready(batch(gj))
@@ -128,6 +136,7 @@ def main():
         },
         "batch": {
             "settings": int(len(grid)),
+            "vmap_chunk": int(args.chunk) if args.chunk and args.chunk < len(grid) else int(len(grid)),
             "jax_jit_vmap_cold_s": round(vmap_cold, 3),
             "jax_jit_vmap_warm_median_s": round(vmap_warm, 4),
             "control_hinfsyn_loop_s": round(loop_time, 3),

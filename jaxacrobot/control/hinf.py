@@ -502,19 +502,27 @@ def _synthesize(s: _Scaled, pl: _Plant, gamma, are_kwargs):
 
 
 def _bisect(s: _Scaled, gamma_min, gamma_max, iters, are_kwargs):
-    """Smallest feasible gamma in [max(gamma_min, bound (i)), gamma_max], log bisection."""
+    """Smallest feasible gamma in [max(gamma_min, bound (i)), gamma_max], log bisection.
+
+    Step 0 tests ``gamma_max`` itself; steps 1..iters bisect. Keeping every feasibility
+    test inside one loop leaves a single Riccati solver in the compiled program (about
+    half the compile time of a separate test of ``gamma_max``).
+    """
     s = jax.tree_util.tree_map(lax.stop_gradient, s)
     lo0 = jnp.maximum(gamma_min, _gamma_lower_bound(s) * (1.0 + 1e-12))
     hi0 = jnp.maximum(jnp.asarray(gamma_max, dtype=lo0.dtype), lo0)
-    top = _feasible(s, hi0, are_kwargs)
 
-    def body(_, state):
-        lo, hi = state
-        mid = jnp.sqrt(lo * hi)
+    def body(k, state):
+        lo, hi, top = state
+        mid = jnp.where(k == 0, hi0, jnp.sqrt(lo * hi))
         f = _feasible(s, mid, are_kwargs)
-        return jnp.where(f, lo, mid), jnp.where(f, mid, hi)
+        first = k == 0
+        top = jnp.where(first, f, top)
+        lo = jnp.where(first | f, lo, mid)
+        hi = jnp.where(~first & f, mid, hi)
+        return lo, hi, top
 
-    _, hi = lax.fori_loop(0, iters, body, (lo0, hi0))
+    _, hi, top = lax.fori_loop(0, iters + 1, body, (lo0, hi0, jnp.asarray(False)))
     return jnp.where(top, hi, jnp.nan)
 
 
@@ -522,7 +530,11 @@ def _bisect(s: _Scaled, gamma_min, gamma_max, iters, are_kwargs):
 def _gamma_opt(A, B, C, D, gamma_min, gamma_max, *, nmeas, ncon, iters, are_items):
     A, B, C, D = (lax.stop_gradient(M) for M in (A, B, C, D))
     s = _scale(_partition(A, B, C, D, nmeas, ncon))
-    return _bisect(s, gamma_min, gamma_max, iters, dict(are_items))
+    # Feasibility needs no Newton-Kleinman refinement (the ok flag already tests the
+    # residual); without it the loop has no n^2 x n^2 solves. Batched refinement inside
+    # the bisection loop also hung XLA's CPU runtime for batches of ~100 19-state plants
+    # (jax 0.10.2). A caller's are_options still take precedence.
+    return _bisect(s, gamma_min, gamma_max, iters, {"refine": 0, **dict(are_items)})
 
 
 @functools.partial(jax.jit, static_argnames=("nmeas", "ncon", "are_items"))
