@@ -4,6 +4,11 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import select
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import jax
@@ -296,3 +301,117 @@ def test_loopback_udp_with_packet_loss_stays_up(design, tmp_path):
     assert rep["runtime"]["steps"] > 2000  # of 4000 periods (lost frames, missed ticks)
     assert rep["max_abs_dq1_deg"] > 2.0  # the push was felt
     assert (tmp_path / "runtime_log.npz").is_file() and (tmp_path / "emulator_log.npz").is_file()
+
+
+# ---------------------------------------------------------------------------------------
+# equivalence across processes: `python -m jaxacrobot.runtime run` and `jaxacrobot emulate`
+# (lockstep) as two child processes over loopback UDP vs the same JAX simulation
+# ---------------------------------------------------------------------------------------
+
+
+def _first_json_line(proc, timeout_s: float) -> dict:
+    """The child's first stdout line as JSON, waiting at most ``timeout_s`` (never blocks
+    longer: a child that hangs before printing fails the test instead of hanging it)."""
+    ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
+    if not ready:
+        raise AssertionError(f"{proc.args[:4]}: no output within {timeout_s} s")
+    line = proc.stdout.readline()
+    try:
+        return json.loads(line)
+    except json.JSONDecodeError:
+        raise AssertionError(f"{proc.args[:4]}: not JSON: {line!r}") from None
+
+
+def _stop(proc, timeout_s: float = 10.0) -> tuple[str, str]:
+    """SIGTERM (then SIGKILL) a child if it still runs; returns its (stdout, stderr)."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        return proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.communicate()
+
+
+def _events(stdout: str) -> dict[str, dict]:
+    out = {}
+    for line in stdout.splitlines():
+        try:
+            ev = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(ev, dict) and "event" in ev:
+            out[ev["event"]] = ev
+    return out
+
+
+def test_cross_process_lockstep_udp_matches_jax_simulation(design, tmp_path):
+    """Item 7 across process boundaries: the runtime (numpy only, its own process, the real
+    fixed-rate loop runner and UDP transport) and the emulator (`jaxacrobot emulate`, its own
+    process, lockstep pacing) close the loop over loopback UDP for 5 s without faults; the
+    emulator's log equals the JAX simulation of the exported design to 1e-6.
+
+    Only limits that do not enter the control law are loosened for the shared host: the step
+    overrun limit, the frame-gap / loop watchdog limit, the UDP frame-age and watchdog limits
+    (in lockstep the robot's clock falls behind the wall clock, which the UDP age filter would
+    otherwise call stale)."""
+    from jaxacrobot.emulator.deploy import free_udp_port
+
+    p, sf, _ = design
+    # max_frame_age_s is also the loop runner's frame timeout: the emulator process, too, is
+    # descheduled for tens of ms on a loaded host (69 ms seen), which is not a lost frame
+    doc = export_artifact(p, sf, dt=DT, limits={"max_step_s": 0.05, "max_frame_age_s": 2.0})
+    art = tmp_path / "controller.json"
+    write_artifact(doc, art)
+    steps = 5000
+    cfg_path = tmp_path / "emulate.toml"
+    cfg_path.write_text(
+        '[setpoint]\nq1_deg = 45.0\n'
+        f'[emulator]\ndt = {DT}\nduration_s = {steps * DT}\npacing = "lockstep"\n'
+        'q1_offset_deg = 4.0\nq2_offset_deg = -3.0\n')  # a real transient, no fault injection
+    cfg = load_emulator_config(cfg_path)
+    x0 = cfg.initial_state(p)
+    host = "127.0.0.1"
+    rt_port, robot_port = free_udp_port(host), free_udp_port(host)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    popen = dict(stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
+    runtime = subprocess.Popen(
+        [sys.executable, "-m", "jaxacrobot.runtime", "run", str(art),
+         "--bind", f"{host}:{rt_port}", "--peer", f"{host}:{robot_port}",
+         "--duration", "240", "--max-age", "240", "--watchdog", "5",
+         "--log", str(tmp_path / "runtime_log.npz")], **popen)
+    emulator = None
+    try:
+        ev = _first_json_line(runtime, 60.0)
+        assert ev.get("event") == "ready", ev
+        emulator = subprocess.Popen(
+            [sys.executable, "-m", "jaxacrobot.cli", "emulate", str(cfg_path),
+             "--port", str(robot_port), "--peer-port", str(rt_port),
+             "--log", str(tmp_path / "emulator_log.npz")], **popen)
+        try:
+            emu_out, emu_err = emulator.communicate(timeout=240)
+        except subprocess.TimeoutExpired:
+            emu_out, emu_err = _stop(emulator)
+            raise AssertionError(f"emulator did not finish within 240 s: {emu_err[-2000:]}")
+        assert emulator.returncode == 0, emu_err[-2000:]
+    finally:
+        rt_out, rt_err = _stop(runtime)
+        if emulator is not None:
+            _stop(emulator)
+    assert runtime.returncode == 0, rt_err[-2000:]
+    emu_ev, rt_ev = _events(emu_out), _events(rt_out)
+    assert emu_ev["stopped"]["periods"] == steps and not emu_ev["stopped"]["fallen"]
+    assert rt_ev["stopped"]["udp_drops"]["stale"] == 0, rt_ev["stopped"]
+    with np.load(tmp_path / "emulator_log.npz") as z:
+        log = {k: z[k] for k in z.files}
+    # every period was closed by the command answering its own frame (no held command)
+    assert log["answered"].min() == 1.0, np.flatnonzero(log["answered"] < 1)[:10]
+    assert log["safe"].max() == 0.0
+    xs, us, ts = _reference(p, doc, x0, steps, -1, 0.0)
+    assert np.degrees(np.abs(xs[:, 0] - xs[-1, 0]).max()) > 2.0  # a real transient
+    for i, name in enumerate(("q1", "q2", "q1dot", "q2dot")):
+        np.testing.assert_allclose(log[name], xs[:, i], rtol=0, atol=1e-6, err_msg=name)
+    for i, name in ((4, "p1"), (5, "p2")):
+        np.testing.assert_allclose(log[name], xs[:, i], rtol=1e-6, atol=0, err_msg=name)
+    np.testing.assert_allclose(log["valve"], us, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(log["torque"], ts, rtol=0, atol=1e-6)

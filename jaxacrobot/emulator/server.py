@@ -11,12 +11,16 @@ integrates the plant. Two pacings:
   long. The transit time of a command that arrives within the wait is neglected (it is applied
   from ``t_k``).
 * ``"lockstep"``: no wall-clock deadlines; period ``k`` starts when the command answering
-  ``t_k`` arrived, or after ``lockstep_timeout_s`` without one (a lost frame). The robot's clock
-  then runs slower than the wall clock (every wait and every lost frame adds lag), and the
-  runtime's UDP staleness check assumes a robot clock at wall-clock rate: against
-  ``python -m jaxacrobot.runtime run`` lockstep is soon dropped as ``stale`` and trips the
-  watchdog (seen in a 2 s loopback run with 2 % loss). Lockstep is exact in process
-  (:func:`run_inprocess`); over UDP use ``"realtime"``.
+  ``t_k`` arrived, or after ``lockstep_timeout_s`` without one (a lost frame: the last command
+  is held, so that period is no longer lockstep). The timeout (default 0.25 s) must exceed any
+  scheduling stall of the runtime process: with the former 5 ms default a loaded two-core host
+  descheduled the runtime for ~6 ms twice in 5 s, the robot moved on with the held command and
+  the closed loop left the JAX simulation. The robot's clock runs slower than the wall clock
+  (every wait adds lag), while the runtime's UDP age filter assumes a robot clock at wall-clock
+  rate: against ``python -m jaxacrobot.runtime run`` give a generous ``--max-age`` (and
+  ``--watchdog``) or lockstep frames are soon dropped as ``stale``. Without faults lockstep over
+  UDP reproduces the JAX simulation to 1e-6 (``tests/test_emulator.py``, cross-process test);
+  with packet loss use ``"realtime"`` (each lost datagram costs a timeout in lockstep).
 
 A command frame is accepted when it decodes (CRC, lengths, reason code) and its sequence
 number is newer than the last accepted one; others are counted in ``drops``.
@@ -79,7 +83,7 @@ def serve_udp(
     duration_s: float,
     pacing: str = "realtime",
     command_wait_s: float | None = None,
-    lockstep_timeout_s: float = 0.005,
+    lockstep_timeout_s: float = 0.25,
     start_timeout_s: float = 10.0,
     on_ready=None,
 ) -> dict:
@@ -94,7 +98,8 @@ def serve_udp(
         pacing: ``"realtime"`` or ``"lockstep"`` (module docstring).
         command_wait_s: real time: how long after the period's deadline the answering command
             is awaited (s); default ``0.6 dt``, which leaves the rest for the integration.
-        lockstep_timeout_s: lockstep wait before holding the last command (s).
+        lockstep_timeout_s: lockstep wait for the answering command before the last command is
+            held (s); longer than any stall of the runtime process (module docstring).
         start_timeout_s: until the first command arrives a frame is sent every 5 ms for up to
             this long (the runtime may still be starting); the robot is held still meanwhile
             (its clock advances, the plant does not).
