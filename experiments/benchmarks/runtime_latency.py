@@ -11,6 +11,12 @@ Controls for the machine, same harness: ``noop_*`` times a call that does nothin
 is far above 5 us the host is oversubscribed (see ``load_avg_1min`` vs ``cpu_count``) and the
 p99.9 figures measure the scheduler, not the runtime.
 
+Garbage collector: the ``lqr_*`` / ``hinf_*`` figures are measured with the collector set up
+as the loop runner sets it by default (``LoopConfig(gc_freeze=True, gc_disable=True)``: heap
+frozen, automatic collection off during the timed loop); ``*_gcdefault_*`` repeat the
+measurement with Python's default collector (enabled, nothing frozen). Every sample is in
+every statistic; nothing is filtered.
+
 Prints exactly one JSON line. Targets: median <= 10 us (LQR), <= 20 us (19 states),
 p99.9 <= 100 us.
 
@@ -149,6 +155,7 @@ def main() -> None:
         result[f"spin5us_{k}"] = v
     result["cpu_count"] = os.cpu_count()
     result["load_avg_1min"] = os.getloadavg()[0]
+    result["gc_mode"] = "frozen+disabled (run_loop defaults); *_gcdefault_*: Python defaults"
 
     with tempfile.TemporaryDirectory() as tmp:
         for name, ctrl in (("lqr", "lqr"), ("hinf", "hinf")):
@@ -175,21 +182,36 @@ def main() -> None:
                     trips.append(str(rt.fault))
                     rt.reset()
 
+            # Python's default collector (enabled, nothing frozen)
             rt.reset()
-            gc.collect()
-            gc.freeze()  # as the loop runner does
             _time_steps(rt.step, frames[:5000], _rearm)  # warm-up
             rt.reset()
             trips.clear()
-            ns = _time_steps(rt.step, frames, _rearm)
-            naive = NaiveNumpyRuntime(doc)
-            _time_steps(naive.step, frames[:2000])
-            naive = NaiveNumpyRuntime(doc)
-            ns_naive = _time_steps(naive.step, frames[: args.baseline_samples])
-            gc.unfreeze()
+            ns_gcdefault = _time_steps(rt.step, frames, _rearm)
+            trips_gcdefault = len(trips)
+
+            rt.reset()
+            gc.collect()
+            gc.freeze()  # as the loop runner does by default (gc_freeze, gc_disable)
+            gc.disable()
+            try:
+                _time_steps(rt.step, frames[:5000], _rearm)  # warm-up
+                rt.reset()
+                trips.clear()
+                ns = _time_steps(rt.step, frames, _rearm)
+                naive = NaiveNumpyRuntime(doc)
+                _time_steps(naive.step, frames[:2000])
+                naive = NaiveNumpyRuntime(doc)
+                ns_naive = _time_steps(naive.step, frames[: args.baseline_samples])
+            finally:
+                gc.enable()
+                gc.unfreeze()
 
             for k, v in _stats(ns).items():
                 result[f"{name}_{k}"] = v
+            for k, v in _stats(ns_gcdefault).items():
+                result[f"{name}_gcdefault_{k}"] = v
+            result[f"{name}_gcdefault_safe_trips"] = trips_gcdefault
             for k, v in _stats(ns_naive).items():
                 result[f"naive_{name}_{k}"] = v
             result[f"{name}_speedup_median"] = (
@@ -201,6 +223,7 @@ def main() -> None:
     result["targets_met"] = bool(
         result["lqr_median_us"] <= 10 and result["hinf_median_us"] <= 20
         and result["lqr_p999_us"] <= 100 and result["hinf_p999_us"] <= 100)
+    result["load_avg_1min_end"] = os.getloadavg()[0]
     result["python"] = platform.python_version()
     result["numpy"] = np.__version__
     result["machine"] = platform.machine()

@@ -48,6 +48,9 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--watchdog", type=float, default=0.05, help="UDP watchdog (s)")
     run.add_argument("--max-age", type=float, default=0.02, help="UDP frame age limit (s)")
     run.add_argument("--log", default=None, help=".npz or .csv log file")
+    run.add_argument("--anti-windup", choices=["none", "observer"], default="none",
+                     help="dynamic controllers: observer-form back-calculation on torque "
+                          "saturation (default none: the exported design exactly)")
     args = ap.parse_args(argv)
 
     try:
@@ -61,7 +64,12 @@ def main(argv: list[str] | None = None) -> int:
                 "n_states": getattr(c, "n_states", 0), "actuator": art.actuator.mode})
         return 0
 
-    rt = BalanceRuntime(art)
+    try:
+        rt = BalanceRuntime(art, anti_windup=None if args.anti_windup == "none"
+                            else args.anti_windup)
+    except ValueError as e:
+        print(f"error: --anti-windup: {e}", file=sys.stderr)
+        return 2
     udp = UdpConfig(bind_host=args.bind[0], bind_port=args.bind[1], peer_host=args.peer[0],
                     peer_port=args.peer[1], watchdog_s=args.watchdog, max_age_s=args.max_age,
                     safe_valve=art.limits.valve_safe)

@@ -11,7 +11,10 @@ matrix-vector product):
    with ``w = 2 pi cutoff_hz``. The first frame after a reset has rate estimates 0.
 3. Controller on ``y = x_hat - x_eq``: ``torque = u_eq - K y`` (state feedback) or
    ``du = Cd xk + Dd y``, ``xk <- Ad xk + Bd y``, ``torque = u_eq + du`` (dynamic).
-4. Torque saturation to ``[-torque_max, torque_max]``.
+4. Torque saturation to ``[-torque_max, torque_max]``. Optional anti-windup of the dynamic
+   controller (off by default, so that the runtime is the exported design exactly):
+   ``xk <- xk + L (torque_sat - torque)`` (observer-form back-calculation,
+   :mod:`~jaxacrobot.runtime.antiwindup`).
 5. Pneumatic mode: desired piston force ``F_d = torque / J(q2)`` and the feedback-linearizing
    force law (paper eq. 11, corrected),
    ``u = kg(x) [ -(kp/k1) (F - F_d) + kv (k/k1) (P1 V1dot A1 / V1 - P2 V2dot A2 / V2) ]``,
@@ -49,6 +52,12 @@ class BalanceRuntime:
         artifact: a validated :class:`~jaxacrobot.runtime.artifact.Artifact`.
         clock: monotonic clock (s) used to time each step against ``limits.max_step_s``;
             ``time.perf_counter`` unless a test injects one.
+        anti_windup: dynamic controllers only. ``None`` (default): none, the controller runs
+            exactly as exported (and as the JAX simulation runs it). ``"observer"``: back-
+            calculation ``xk <- xk + L (torque_sat - torque)`` with the Kalman predictor gain
+            of :func:`~jaxacrobot.runtime.antiwindup.observer_gain`; or an explicit gain ``L``
+            of shape (n,) with ``Ad - L Cd`` Schur stable. Acts only while the torque
+            saturates; the valve saturation of the force loop is not fed back.
 
     Example:
         >>> rt = BalanceRuntime.from_file("controller.json")  # doctest: +SKIP
@@ -62,18 +71,20 @@ class BalanceRuntime:
         "_tmax", "_vmax", "_valve_safe",
         # set point, controller
         "_xe0", "_xe1", "_xe2", "_xe3", "_u_eq", "_k0", "_k1", "_k2", "_k3",
-        "_n", "_M", "_za", "_zb", "_outa", "_outb",
+        "_n", "_M", "_Mdot", "_za", "_zb", "_outa", "_outb", "_xa", "_xb", "_aw", "_awtmp",
+        "_c0",
         # velocity filter
         "_w",
         # cylinder / pneumatics
         "_s_off", "_cf", "_c2f2", "_two_cf", "_S0", "_stroke", "_A1", "_A2", "_A1sq", "_A2sq",
-        "_P0A0", "_V10", "_V20", "_kp_k1", "_kvk_k1",
+        "_P0A0", "_V10", "_V20", "_V1c", "_V2c", "_kp_k1", "_kvk_k1",
         # state
         "_fault", "_safe_cmd", "_t_prev", "_q1p", "_q2p", "_v1", "_v2", "_force", "_fd",
         "last_exception",
     )
 
-    def __init__(self, artifact: Artifact, *, clock: Callable[[], float] = time.perf_counter):
+    def __init__(self, artifact: Artifact, *, clock: Callable[[], float] = time.perf_counter,
+                 anti_windup=None):
         self._artifact = artifact
         self._clock = clock
         lim = artifact.limits
@@ -100,16 +111,41 @@ class BalanceRuntime:
             M[:n, :n], M[:n, n:] = c.Ad, c.Bd
             M[n:, :n], M[n:, n:] = c.Cd, c.Dd
             self._M = np.ascontiguousarray(M)
+            # the bound method skips np.dot's keyword and dispatch overhead (~0.6 us per call)
+            self._Mdot = self._M.dot
             # Two [xk; y] buffers used in turn; the product writes into the other's first n+1.
             self._za = np.zeros(n + 4)
             self._zb = np.zeros(n + 4)
             self._outa = self._za[: n + 1]
             self._outb = self._zb[: n + 1]
+            self._xa = self._za[:n]
+            self._xb = self._zb[:n]
             self._k0 = self._k1 = self._k2 = self._k3 = 0.0
+            self._c0 = 0.0
+            if anti_windup is None:
+                self._aw = None
+            else:
+                from .antiwindup import check_gain, observer_gain
+
+                if isinstance(anti_windup, str):
+                    if anti_windup != "observer":
+                        raise ValueError(f"anti_windup: expected None, 'observer' or a gain "
+                                         f"vector, got {anti_windup!r}")
+                    self._aw = observer_gain(c.Ad, c.Cd)
+                else:
+                    self._aw = check_gain(c.Ad, c.Cd, anti_windup)
+            self._awtmp = np.zeros(n)
         else:
+            if anti_windup is not None:
+                raise ValueError("anti_windup: applies to dynamic (linear) controllers only; "
+                                 "state feedback has no controller state")
             self._n = 0
-            self._M = self._za = self._zb = self._outa = self._outb = None
+            self._M = self._Mdot = self._za = self._zb = self._outa = self._outb = None
+            self._xa = self._xb = self._aw = self._awtmp = None
             self._k0, self._k1, self._k2, self._k3 = (float(v) for v in c.K)
+            # torque = u_eq - K (x - x_eq) = c0 - K x: the set point folded into one constant
+            self._c0 = self._u_eq + (self._k0 * self._xe0 + self._k1 * self._xe1
+                                     + self._k2 * self._xe2 + self._k3 * self._xe3)
 
         self._w = 2.0 * math.pi * artifact.velocity_filter.cutoff_hz
 
@@ -126,6 +162,10 @@ class BalanceRuntime:
             self._A1sq, self._A2sq = pn.A1**2, pn.A2**2
             self._P0A0 = pn.P0 * pn.A0
             self._V10, self._V20 = pn.V10, pn.V20
+            # chamber volumes as affine functions of the cylinder length S (x = S - S0):
+            # V1 = A1 x + V10 = A1 S + V1c, V2 = A2 (stroke - x) + V20 = V2c - A2 S
+            self._V1c = pn.V10 - pn.A1 * cyl.S0
+            self._V2c = pn.A2 * (cyl.stroke + cyl.S0) + pn.V20
             k1 = pn.k * pn.R_gas * pn.T * pn.c1  # N m/s: force rate per unit valve command
             self._kp_k1 = fl.kp / k1
             self._kvk_k1 = fl.kv * pn.k / k1
@@ -133,14 +173,16 @@ class BalanceRuntime:
             self._s_off = self._cf = self._c2f2 = self._two_cf = 0.0
             self._S0 = self._stroke = self._A1 = self._A2 = self._A1sq = self._A2sq = 0.0
             self._P0A0 = self._V10 = self._V20 = self._kp_k1 = self._kvk_k1 = 0.0
+            self._V1c = self._V2c = 0.0
         self.reset()
 
     @classmethod
     def from_file(
-        cls, path: str | os.PathLike, *, clock: Callable[[], float] = time.perf_counter
+        cls, path: str | os.PathLike, *, clock: Callable[[], float] = time.perf_counter,
+        anti_windup=None,
     ) -> BalanceRuntime:
         """Loads an artifact with :func:`load_artifact` and builds a runtime on it."""
-        return cls(load_artifact(path), clock=clock)
+        return cls(load_artifact(path), clock=clock, anti_windup=anti_windup)
 
     # ----------------------------------------------------------------------------------------
 
@@ -196,6 +238,11 @@ class BalanceRuntime:
         """Rate estimates and piston forces of the last successful step."""
         return Telemetry(self._v1, self._v2, self._force, self._fd)
 
+    @property
+    def anti_windup_gain(self) -> np.ndarray | None:
+        """Copy of the back-calculation gain L (n,), or None when anti-windup is off."""
+        return None if self._aw is None else self._aw.copy()
+
     def controller_state(self) -> np.ndarray:
         """Copy of the dynamic controller's state xk, shape (n,); (0,) for state feedback."""
         if not self._linear:
@@ -223,6 +270,13 @@ class BalanceRuntime:
         if self._pneumatic:
             return Reason.PRESSURE_RANGE
         return Reason.EXCEPTION  # unreachable: the fast check and this one disagree
+
+    def _back_calculate(self, excess: float) -> None:
+        """Anti-windup: ``xk' += L (torque_sat - torque)`` on the freshly computed next state
+        (only while saturated; no allocation)."""
+        tmp = self._awtmp
+        np.multiply(self._aw, excess, out=tmp)
+        np.add(self._xb, tmp, out=self._xb)
 
     def step(self, frame: SensorFrame) -> Command:
         """Computes the command for one sensor frame.
@@ -269,27 +323,27 @@ class BalanceRuntime:
                 v1 = v1 - a * v1 + g * (q1 - self._q1p)
                 v2 = v2 - a * v2 + g * (q2 - self._q2p)
 
-            y0 = q1 - self._xe0
-            y1 = q2 - self._xe1
-            y2 = v1 - self._xe2
-            y3 = v2 - self._xe3
             if self._linear:
                 n = self._n
                 z = self._za
-                z[n] = y0
-                z[n + 1] = y1
-                z[n + 2] = y2
-                z[n + 3] = y3
-                np.dot(self._M, z, out=self._outb)  # [xk'; du] = [[Ad, Bd], [Cd, Dd]] [xk; y]
-                du = self._zb.item(n)
+                z[n] = q1 - self._xe0  # y = x_hat - x_eq
+                z[n + 1] = q2 - self._xe1
+                z[n + 2] = v1 - self._xe2
+                z[n + 3] = v2 - self._xe3
+                self._Mdot(z, self._outb)  # [xk'; du] = [[Ad, Bd], [Cd, Dd]] [xk; y]
+                torque = self._u_eq + self._zb.item(n)
             else:
-                du = -(self._k0 * y0 + self._k1 * y1 + self._k2 * y2 + self._k3 * y3)
+                torque = self._c0 - (self._k0 * q1 + self._k1 * q2 + self._k2 * v1
+                                     + self._k3 * v2)
 
-            torque = self._u_eq + du
             tmax = self._tmax
             if torque > tmax:
+                if self._aw is not None:
+                    self._back_calculate(tmax - torque)
                 torque = tmax
             elif torque < -tmax:
+                if self._aw is not None:
+                    self._back_calculate(-tmax - torque)
                 torque = -tmax
             elif torque != torque:  # NaN: the controller state diverged
                 return self._trip(Reason.NONFINITE_COMMAND)
@@ -298,11 +352,10 @@ class BalanceRuntime:
                 s = q2 + self._s_off
                 S = math.sqrt(self._c2f2 - self._two_cf * math.cos(s))  # cylinder length (m)
                 J = self._cf * math.sin(s) / S  # moment arm dS/dq2 (m)
-                x = S - self._S0  # piston position (m)
                 A1 = self._A1
                 A2 = self._A2
-                V1 = A1 * x + self._V10  # chamber volumes (m^3)
-                V2 = A2 * (self._stroke - x) + self._V20
+                V1 = A1 * S + self._V1c  # chamber volumes (m^3) at piston position S - S0
+                V2 = self._V2c - A2 * S
                 force = p1 * A1 - p2 * A2 - self._P0A0  # piston force (N)
                 fd = torque / J  # desired piston force (N)
                 xdot = J * v2  # piston velocity (m/s)
@@ -330,6 +383,7 @@ class BalanceRuntime:
             if self._linear:
                 self._za, self._zb = self._zb, self._za
                 self._outa, self._outb = self._outb, self._outa
+                self._xa, self._xb = self._xb, self._xa
             if self._clock() - start > self._max_step:
                 return self._trip(Reason.OVERRUN)
             return _new(Command, (u, torque, False, _OK))

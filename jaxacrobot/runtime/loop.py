@@ -5,6 +5,12 @@ wait on ``time.perf_counter``. Deadlines are ``start + k * period`` (no drift); 
 that finishes after the next deadline counts as an overrun and the missed deadlines are skipped
 rather than run in a burst.
 
+Garbage collection: ``gc.freeze()`` before the loop moves everything allocated so far out of
+the collector's reach, and with ``gc_disable`` (default) automatic collection is off during
+the loop; the loop itself runs the young-generation collections the allocation count calls for
+in the slack before a deadline (when at least ``gc_slack_s`` remain), so a collection never
+lands inside ``rt.step``. ``rt.step`` allocates no container objects, so these are rare.
+
 Every exit -- duration or step limit reached, SIGINT, SIGTERM, an exception -- ends the same
 way: the runtime is tripped (``Reason.SHUTDOWN`` unless a fault is already latched),
 ``hw.go_safe()`` is called and the final safe command is written; only then is the log saved.
@@ -65,6 +71,10 @@ class LoopConfig:
         frame_timeout_s: trip the runtime (``Reason.WATCHDOG``) when no frame arrived for this
             long after the first (s); None uses ``limits.max_frame_age_s``.
         gc_freeze: ``gc.freeze()`` the heap before the loop so collections stay short.
+        gc_disable: turn automatic garbage collection off during the loop; generations 0 and
+            1 are collected by the loop in the slack before a deadline instead (module
+            docstring). The previous state is restored on exit.
+        gc_slack_s: least time before the next deadline for such a collection (s).
     """
 
     rate_hz: float | None = None
@@ -75,6 +85,8 @@ class LoopConfig:
     handle_signals: bool = True
     frame_timeout_s: float | None = None
     gc_freeze: bool = True
+    gc_disable: bool = True
+    gc_slack_s: float = 2e-4
 
     def __post_init__(self):
         if self.rate_hz is not None and not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
@@ -85,6 +97,8 @@ class LoopConfig:
             raise ValueError("LoopConfig.max_steps must be >= 0")
         if not self.spin_s >= 0:
             raise ValueError("LoopConfig.spin_s must be >= 0")
+        if not self.gc_slack_s >= 0:
+            raise ValueError("LoopConfig.gc_slack_s must be >= 0")
         if self.log_path is not None and os.path.splitext(os.fspath(self.log_path))[1] not in (
             ".npz", ".csv"
         ):
@@ -106,6 +120,7 @@ class LoopStats:
         period_jitter_std_s: standard deviation of the period (s).
         period_jitter_max_s: largest |period - 1/rate_hz| (s).
         step_median_us, step_p99_us, step_p999_us, step_max_us: ``rt.step`` wall time (us).
+        gc_collections: garbage collections the loop ran in its slack (``gc_disable``).
         stop_reason: ``"duration"``, ``"max_steps"``, ``"SIGINT"``, ``"SIGTERM"`` or
             ``"exception"``.
         fault: the runtime's latched reason at the end (``"shutdown"`` for a clean stop).
@@ -126,6 +141,7 @@ class LoopStats:
     step_max_us: float
     stop_reason: str
     fault: str | None
+    gc_collections: int = 0
 
     def as_dict(self) -> dict[str, Any]:
         """The stats as a JSON-ready dict."""
@@ -222,10 +238,17 @@ def run_loop(
     ticks = steps = missed = overruns = 0
     stop_reason = "exception"
     froze = False
+    gc_was_enabled = gc.isenabled()
+    gc_manual = config.gc_disable
+    gc_slack = config.gc_slack_s
+    gc_th0, gc_th1, _ = gc.get_threshold()
+    gc_runs = 0
     if config.gc_freeze:
         gc.collect()
         gc.freeze()
         froze = True
+    if gc_manual:
+        gc.disable()
     start = clock()
     deadline = start
     prev_tick = None
@@ -243,6 +266,12 @@ def run_loop(
                 stop_reason = "duration"
                 break
             remaining = deadline - clock()
+            if gc_manual and remaining > gc_slack:
+                counts = gc.get_count()
+                if gc_th0 and counts[0] >= gc_th0:  # what the collector would have run now
+                    gc.collect(1 if gc_th1 and counts[1] >= gc_th1 else 0)
+                    gc_runs += 1
+                    remaining = deadline - clock()
             if remaining > spin:
                 sleep(remaining - spin)
             while clock() < deadline:
@@ -290,6 +319,8 @@ def run_loop(
                 signal.signal(sig, old)
             if froze:
                 gc.unfreeze()
+            if gc_manual and gc_was_enabled:
+                gc.enable()
         if logging:
             write_log(config.log_path, np.frombuffer(log, dtype=np.float64))
 
@@ -311,4 +342,5 @@ def run_loop(
         step_max_us=float(st.max() * 1e6) if st.size else math.nan,
         stop_reason=stop_reason,
         fault=None if rt.fault is None else str(rt.fault),
+        gc_collections=gc_runs,
     )

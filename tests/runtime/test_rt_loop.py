@@ -233,3 +233,73 @@ def test_cli_check(tmp_path):
                          capture_output=True, text=True, env=subprocess_env(), cwd=REPO_ROOT,
                          timeout=8)
     assert bad.returncode == 2 and "sha256: checksum mismatch" in bad.stderr
+
+
+class _GarbageHardware(FakeHardware):
+    """Leaves cyclic garbage behind on every read, enough to call for a collection per tick."""
+
+    def read_sensors(self):
+        for _ in range(800):
+            a = []
+            a.append(a)
+        return super().read_sensors()
+
+
+class _WatchedRuntime(BalanceRuntime):
+    __slots__ = ()
+    in_step = [False]
+
+    def step(self, frame):
+        _WatchedRuntime.in_step[0] = True
+        try:
+            return super().step(frame)
+        finally:
+            _WatchedRuntime.in_step[0] = False
+
+
+def test_loop_collects_garbage_in_the_slack_never_inside_a_step():
+    import gc
+
+    doc = _doc("hinf")
+    rt = _WatchedRuntime(from_document(doc, verify_checksum=False))
+    during_step = []
+
+    def watch(phase, info):
+        if phase == "start":
+            during_step.append(_WatchedRuntime.in_step[0])
+
+    was_enabled = gc.isenabled()
+    gc.callbacks.append(watch)
+    try:
+        stats = run_loop(rt, _GarbageHardware(doc), LoopConfig(max_steps=60, rate_hz=1000.0,
+                                                              handle_signals=False))
+    finally:
+        gc.callbacks.remove(watch)
+    assert gc.isenabled() == was_enabled  # restored
+    assert stats.steps == 60 and stats.gc_collections > 0
+    assert during_step and not any(during_step)  # collections ran, none inside rt.step
+    # without enough slack (gc_slack_s longer than the period) the loop runs none
+    stats = run_loop(_runtime(doc), _GarbageHardware(doc),
+                     LoopConfig(max_steps=20, rate_hz=1000.0, handle_signals=False,
+                                gc_slack_s=1.0))
+    assert stats.gc_collections == 0 and gc.isenabled() == was_enabled
+
+
+def test_loop_gc_disable_off_leaves_the_collector_alone():
+    import gc
+
+    doc = _doc()
+    seen = []
+    hw = FakeHardware(doc, frames=5)
+    orig = hw.read_sensors
+
+    def read():
+        seen.append(gc.isenabled())
+        return orig()
+
+    hw.read_sensors = read
+    stats = run_loop(_runtime(doc), hw, LoopConfig(max_steps=10, handle_signals=False,
+                                                   gc_disable=False))
+    assert all(seen) and stats.gc_collections == 0
+    with pytest.raises(ValueError, match="gc_slack_s"):
+        LoopConfig(gc_slack_s=-1.0)

@@ -30,8 +30,11 @@ DOCS = {
     "lqr-torque": make_doc("lqr", "torque"),
     "hinf-torque": make_doc("hinf", "torque", method="tustin"),
     "tight-limits": _tight_doc(),
+    "tight-limits-anti-windup": _tight_doc(),
     "unstable": unstable_doc(),
 }
+#: runtime options per document (anti-windup acts on the often-saturated tight torque limit)
+OPTIONS = {"tight-limits-anti-windup": {"anti_windup": "observer"}}
 ARTIFACTS = {name: from_document(doc, verify_checksum=False) for name, doc in DOCS.items()}
 
 any_float = st.floats(allow_nan=True, allow_infinity=True)
@@ -67,7 +70,7 @@ def _plausible_sequences(doc):
 def _check(name, frames):
     doc = DOCS[name]
     lim = doc["limits"]
-    rt = BalanceRuntime(ARTIFACTS[name], clock=FakeClock())
+    rt = BalanceRuntime(ARTIFACTS[name], clock=FakeClock(), **OPTIONS.get(name, {}))
     ok_steps = 0
     latched = None
     with warnings.catch_warnings():
