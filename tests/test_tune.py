@@ -280,3 +280,122 @@ def test_tiny_end_to_end_run_writes_its_outputs(tmp_path):
     assert len(lines) == 1 + 3 and lines[0].startswith("iteration,")
     assert res["history_summary"]["exact_counts"][0][0] == 0
     assert res["history_summary"]["nonfinite_gradients"] == 0
+
+
+# ---------------------------------------------------------------- H-infinity cutoffs (robot)
+
+_HINF = """
+name = "h"
+[model]
+preset = "robot"
+[design]
+kind = "hinf"
+tune = ["fc1", "fc2", "fh"]
+[constraint]
+fidelity = "lag"
+[grid]
+q1_deg = [-90, 90, 10]
+q2_deg = [-90, 90, 10]
+[verify]
+span_deg = 90.0
+[[baseline]]
+name = "lqr5"
+robot_lqr = 5
+"""
+
+
+@pytest.mark.parametrize("old, new, key", [
+    ('preset = "robot"', 'preset = "spong"', "design.kind"),          # hinf needs the robot
+    ('fidelity = "lag"', 'torque_limit_Nm = 50.0', "constraint.fidelity"),
+    ('fidelity = "lag"', 'fidelity = "lag"\ngain_norm_max = 100.0', "constraint.gain_norm_max"),
+    ('kind = "hinf"', 'kind = "hinf"\nQ = [1.0, 1.0, 1.0, 1.0]', "design.Q"),
+    ('kind = "hinf"', 'kind = "hinf"\nfh = -2.0', "design.fh"),
+    ('kind = "hinf"', 'kind = "hinf"\nset_point_deg = 95.0', "design.set_point_deg"),
+    ('kind = "hinf"', 'kind = "hinf"\ngamma_range = [5.0, 1.0]', "design.gamma_range"),
+    ('kind = "hinf"', 'kind = "hinf"\nfcc = 1.0', "design.fcc"),
+    ('["fc1", "fc2", "fh"]', '["fc1", "R"]', "design.tune[1]"),
+    ('["fc1", "fc2", "fh"]', '["fh", "fh"]', "design.tune[1]"),
+    ('kind = "hinf"', 'kind = "lqr"', "design.kind"),                 # lqr does not tune the robot
+    ("robot_lqr = 5", "robot_lqr = 3", "baseline[0].robot_lqr"),
+    ("robot_lqr = 5", "K = [1.0, 2.0, 3.0, 4.0]", "baseline[0].K"),
+    ("robot_lqr = 5", "cutoffs = [1.0, 1.0, 2.0]", "baseline[0].cutoffs"),
+    ("span_deg = 90.0", "span_deg = 200.0", "verify.span_deg"),
+])
+def test_hinf_config_errors_name_the_key(old, new, key):
+    import tomllib
+
+    assert old in _HINF
+    with pytest.raises(ConfigError) as err:
+        parse_tune_config(tomllib.loads(_HINF.replace(old, new, 1)))
+    assert str(err.value).startswith(key), str(err.value)
+
+
+def test_hinf_config_round_trip_and_lag_only_with_hinf():
+    import tomllib
+
+    cfg = parse_tune_config(tomllib.loads(_HINF))
+    assert cfg.design.kind == "hinf" and cfg.constraint.fidelity == "lag" and cfg.design.tune == ("fc1", "fc2", "fh")
+    assert parse_tune_config(tomllib.loads(tune_to_toml(cfg))) == cfg
+    with pytest.raises(ConfigError, match=r"^constraint.fidelity"):
+        parse_tune_config(tomllib.loads(_BASE.replace("gain_norm_max = 300.0", 'fidelity = "lag"')))
+    from jaxacrobot.tune.config import load_tune_config
+
+    exp = load_tune_config("experiments/configs/tune_hinf_cutoffs.toml")
+    assert exp.design.kind == "hinf" and exp.verify.span_deg == 90.0
+    assert [b.robot_lqr for b in exp.baselines] == [4, 5]
+
+
+@functools.cache
+def _hinf_problem(fh=2.0, gamma=None, span=10, step=10, dt=0.0025, horizon=1.0, chunk=40):
+    """The robot at 45 deg on the torque-lag plant, its H-infinity cutoffs tuned (fc1, fc2, fh),
+    a small grid around the set point; ``gamma`` fixed (no bisection) or None."""
+    from jaxacrobot.model.robot import plant_state
+    from jaxacrobot.tune.parametrize import HinfCutoffs
+
+    p = model.robot()
+    par = HinfCutoffs(p, 45.0, start=(1.0, 1.0, fh, 10.0), tune=("fc1", "fc2", "fh"), gamma=gamma,
+                      gamma_range=(0.5, 50.0), rtol=1e-4)
+    x4, tau = model.equilibrium(p, math.radians(45.0))
+    x5 = np.asarray(plant_state(p, "lag", x4, tau))
+    x0s = make_grid(x5, GridSpec((-span, span, step), (-span, span, step))).x0
+    return Problem(par, Constraint(fidelity="lag"), Goal(), x0s, SurrogateSpec(dt, horizon, chunk).validate())
+
+
+def test_hinf_surrogate_gradient_matches_central_differences():
+    # Smooth regime: a 3 x 3 grid within 10 degrees of the set point, 1 s at 0.0025 s (the
+    # 19-state controller's fastest closed-loop pole ~170 1/s: |lambda| dt = 0.43), T = 5.
+    # The level is held at gamma = 2.2 (the default cutoffs' (1 + margin) gamma_opt is 2.19999),
+    # so central differences see what autodiff differentiates (dgamma_opt/dtheta is ignored).
+    prob = _hinf_problem(gamma=2.2)
+    theta = {k: np.asarray(v) for k, v in prob.parametrization.init().items()}
+    T, lam = np.asarray(5.0), np.zeros(0)
+    f = evaluate_fn(prob)
+    ev, g = value_and_grad_fn(prob, "forward")(theta, T, lam)
+    assert bool(ev.ok) and 0 < float(ev.soft) < 1 and float(ev.diverged) == 0
+    h = 1e-5
+    scale = max(abs(float(g[k])) for k in theta)
+    assert scale > 1e-4
+    for name in theta:
+        up = dict(theta, **{name: theta[name] + h})
+        dn = dict(theta, **{name: theta[name] - h})
+        fd = (float(f(up, T, lam).loss) - float(f(dn, T, lam).loss)) / (2 * h)
+        assert abs(float(g[name]) - fd) <= 1e-5 * scale, (name, float(g[name]), fd)
+
+
+def test_hinf_no_nan_on_unstable_and_failed_designs():
+    # fh = 5 Hz: the synthesis succeeds but the loop with the torque lag is unstable at 45 deg
+    # (largest real part +0.42 1/s). gamma = 1.0 with the default cutoffs (gamma_opt 2.18):
+    # the synthesis fails (ok False, NaN-filled under jit) and the zero controller stands in.
+    # Large offsets (+-90 deg) over 4 s: runs fall and spin out. Loss, evaluation and gradient
+    # stay finite.
+    from jaxacrobot.tune.experiment import closed_loop_poles  # noqa: F401 (import check)
+
+    for fh, gamma in ((5.0, 1.9), (2.0, 1.0)):
+        prob = _hinf_problem(fh=fh, gamma=gamma, span=90, step=90, dt=0.005, horizon=4.0, chunk=50)
+        theta = {k: np.asarray(v) for k, v in prob.parametrization.init().items()}
+        ev, g = value_and_grad_fn(prob, "forward")(theta, np.asarray(0.5), np.zeros(0))
+        assert bool(ev.ok) == (gamma > 1.5), (fh, gamma)
+        assert all(np.all(np.isfinite(np.asarray(v))) for v in jax.tree_util.tree_leaves(ev)), (fh, gamma)
+        assert all(np.isfinite(float(v)) for v in g.values()), (fh, gamma, g)
+        if not bool(ev.ok):
+            assert float(ev.soft) < 0.5  # u = u_eq only: everything off the set point falls

@@ -21,9 +21,11 @@ from jaxacrobot.tune.optimize import OptimizerSpec as OptimizerSpec
 from jaxacrobot.tune.optimize import optimize as optimize
 from jaxacrobot.tune.optimize import value_and_grad_fn as value_and_grad_fn
 from jaxacrobot.tune.parametrize import Design as Design
+from jaxacrobot.tune.parametrize import HinfCutoffs as HinfCutoffs
 from jaxacrobot.tune.parametrize import LQRParametrization as LQRParametrization
 from jaxacrobot.tune.parametrize import RadiusBounds as RadiusBounds
 from jaxacrobot.tune.plant import PlantParams as PlantParams
+from jaxacrobot.tune.plant import lag_saturated_dynamics as lag_saturated_dynamics
 from jaxacrobot.tune.plant import saturated_dynamics as saturated_dynamics
 from jaxacrobot.tune.plant import smooth_saturated_dynamics as smooth_saturated_dynamics
 from jaxacrobot.tune.plant import soft_saturate as soft_saturate

@@ -7,7 +7,7 @@ section but ``[model]``, ``[design]`` and ``[constraint]`` is optional)::
     name = "tune_lqr_spong"
     [model]             # as in ROA configs: preset = "spong" | "wheeled", any AcrobotParams field
     preset = "spong"
-    [design]            # the parametrization; kind = "lqr"
+    [design]            # the parametrization; kind = "lqr" (spong, wheeled) or "hinf" (robot, below)
     kind = "lqr"
     Q = [1.0, 1.0, 1.0, 1.0]   # starting diagonal of Q (q1, q2, q1dot, q2dot)
     R = 1.0                    # starting R
@@ -18,6 +18,8 @@ section but ``[model]``, ``[design]`` and ``[constraint]`` is optional)::
     torque_limit_Nm = 100.0    # in the plant: smooth saturation (surrogate), hard clip (exact)
     gain_norm_max = 300.0      # ||K||_2 bound (augmented Lagrangian; the reported design is feasible)
     sharpness = 8              # even exponent of the smooth saturation
+    fidelity = "rigid"         # the simulated plant: "rigid" (4 states) or "lag" (robot, 5 states;
+                               # required with design.kind = "hinf", and a constraint by itself)
     [goal]
     kind = "count"             # or "min_radius" (needs "r" in design.tune)
     coverage = 0.95            # min_radius: fraction of the training grid to cover
@@ -49,6 +51,7 @@ section but ``[model]``, ``[design]`` and ``[constraint]`` is optional)::
     [verify]
     grids_deg = [10.0, 5.0]    # full +-180 degree grids of the exact recount
     dt = 0.0005                # the sweep's step (default jaxacrobot.config.DEFAULT_DT)
+    span_deg = 180.0           # the recount grids cover +-span_deg (the robot's maps: 90)
     [criteria]                 # as in ROA configs
     [sim]
     devices = 0                # 0 = all host devices
@@ -56,6 +59,29 @@ section but ``[model]``, ``[design]`` and ``[constraint]`` is optional)::
     name = "spong1995"
     K = [-242.52, -96.33, -104.59, -49.05]   # or Q = [...] and R = ... (an LQR design)
     r = 0.6875                 # optional: the baseline's own wheel radius (wheeled preset)
+
+H-infinity cutoffs of the robot (``model.preset = "robot"``, ``constraint.fidelity = "lag"``)::
+
+    [design]
+    kind = "hinf"
+    set_point_deg = 45.0       # the controller is placed (and every map centred) here
+    fc1 = 1.0                  # starting cutoffs (Hz): docs/hinf.md's defaults
+    fc2 = 1.0
+    fh = 2.0
+    fn = 10.0
+    tune = ["fc1", "fc2", "fh"]   # any of "fc1", "fc2", "fh", "fn" (log cutoffs)
+    q1_range_deg = [30.0, 60.0]   # uncertainty model (as controller.* of an ROA hinf config)
+    points = 7
+    margin = 0.01
+    gamma_range = [0.5, 50.0]  # the tuning loop's bisection on gamma (the reported and recounted
+    rtol = 1e-4                # controllers are re-synthesized at hinfsyn's defaults, 1e-6..1e6, 1e-7)
+    log_spread = 1.0
+    [[baseline]]
+    name = "lqr5"
+    robot_lqr = 5              # the robot LQR at the set point: 4 (ideal-torque design) or 5 (lag design)
+    [[baseline]]
+    name = "fh1"
+    cutoffs = [1.0, 1.0, 1.0, 10.0]   # an H-infinity design with other cutoffs (fc1, fc2, fh, fn)
 """
 
 from __future__ import annotations
@@ -88,6 +114,10 @@ __all__ = ["TuneConfig", "DesignConfig", "GoalConfig", "BaselineConfig", "Verify
            "parse_tune_config", "tune_to_toml", "config_key"]
 
 _TUNABLE = ("q1", "q2", "q1dot", "q2dot", "R", "r")
+_CUTOFFS = ("fc1", "fc2", "fh", "fn")
+_LQR_KEYS = ("kind", "Q", "R", "tune", "r_bounds", "log_spread")
+_HINF_KEYS = ("kind", "set_point_deg", *_CUTOFFS, "tune", "q1_range_deg", "points", "margin", "gamma_range",
+              "rtol", "log_spread")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,6 +128,23 @@ class DesignConfig:
     tune: tuple[str, ...] = ("q1", "q2", "q1dot", "q2dot", "R")
     r_bounds: tuple[float, float] | None = None
     log_spread: float = 2.0
+    # kind = "hinf" only
+    set_point_deg: float = 45.0
+    fc1: float = 1.0
+    fc2: float = 1.0
+    fh: float = 2.0
+    fn: float = 10.0
+    q1_range_deg: tuple[float, float] = (30.0, 60.0)
+    points: int = 7
+    margin: float = 0.01
+    gamma_range: tuple[float, float] = (0.5, 50.0)
+    rtol: float = 1e-4
+
+    def fields(self) -> dict:
+        """The fields of this kind (what the TOML of the resolved config holds)."""
+        keys = _LQR_KEYS if self.kind == "lqr" else _HINF_KEYS
+        d = dataclasses.asdict(self)
+        return {k: d[k] for k in keys if d[k] is not None}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,12 +161,15 @@ class BaselineConfig:
     Q: tuple[float, ...] | None = None
     R: float | None = None
     r: float | None = None
+    robot_lqr: int | None = None
+    cutoffs: tuple[float, ...] | None = None
 
 
 @dataclasses.dataclass(frozen=True)
 class VerifyConfig:
     grids_deg: tuple[float, ...] = (10.0, 5.0)
     dt: float = DEFAULT_DT
+    span_deg: float = 180.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -168,9 +218,65 @@ def _wrap(fn, *args, prefix=""):
         raise ConfigError(f"{prefix}{err}") from None
 
 
+def _parse_hinf_design(t: dict, model: ModelConfig) -> DesignConfig:
+    if model.preset != "robot":
+        raise ConfigError(f"design.kind: \"hinf\" tunes the robot's H-infinity cutoffs and needs "
+                          f"model.preset = \"robot\", got {model.preset!r}")
+    for k in t:
+        if k in _LQR_KEYS and k not in _HINF_KEYS:
+            raise ConfigError(f"design.{k}: only with kind = \"lqr\"")
+    _check_keys("design", t, list(_HINF_KEYS))
+    kw: dict = {"kind": "hinf"}
+    sp = _number("design.set_point_deg", t.get("set_point_deg", 45.0))
+    if not 0.0 < sp < 90.0:
+        raise ConfigError(f"design.set_point_deg: expected a set point in (0, 90) deg, got {sp!r}")
+    kw["set_point_deg"] = sp
+    for k in _CUTOFFS:
+        if k in t:
+            kw[k] = _positive(f"design.{k}", t[k])
+    raw = t.get("tune", ["fc1", "fc2", "fh"])
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError(f"design.tune: expected a non-empty list of names, got {raw!r}")
+    for i, n in enumerate(raw):
+        if n not in _CUTOFFS:
+            raise ConfigError(f"design.tune[{i}]: unknown {n!r} (allowed with kind = \"hinf\": "
+                              f"{', '.join(_CUTOFFS)})")
+        if raw.index(n) != i:
+            raise ConfigError(f"design.tune[{i}]: {n!r} given twice")
+    kw["tune"] = tuple(n for n in _CUTOFFS if n in raw)
+    if "q1_range_deg" in t:
+        lo, hi = _numbers("design.q1_range_deg", t["q1_range_deg"], 2)
+        if not 0.0 < lo < hi < 90.0:
+            raise ConfigError(f"design.q1_range_deg: expected 0 < low < high < 90, got {[lo, hi]}")
+        kw["q1_range_deg"] = (lo, hi)
+    if "points" in t:
+        kw["points"] = _int("design.points", t["points"], 2)
+    if "margin" in t:
+        kw["margin"] = _positive("design.margin", t["margin"])
+    if "gamma_range" in t:
+        lo, hi = _numbers("design.gamma_range", t["gamma_range"], 2)
+        if not 0.0 < lo < hi:
+            raise ConfigError(f"design.gamma_range: expected 0 < gamma_min < gamma_max, got {[lo, hi]}")
+        kw["gamma_range"] = (lo, hi)
+    if "rtol" in t:
+        kw["rtol"] = _positive("design.rtol", t["rtol"])
+        if kw["rtol"] >= 0.1:
+            raise ConfigError(f"design.rtol: must be < 0.1, got {kw['rtol']!r}")
+    kw["log_spread"] = _positive("design.log_spread", t.get("log_spread", 1.0))
+    return DesignConfig(**kw)
+
+
 def _parse_design(t: dict, model: ModelConfig) -> DesignConfig:
-    _check_keys("design", t, ["kind", "Q", "R", "tune", "r_bounds", "log_spread"])
-    kind = _string("design.kind", t.get("kind", "lqr"), ("lqr",))
+    kind = _string("design.kind", t.get("kind", "lqr"), ("lqr", "hinf"))
+    if kind == "hinf":
+        return _parse_hinf_design(t, model)
+    if model.preset == "robot":
+        raise ConfigError("design.kind: \"lqr\" tunes the spong and wheeled presets; for model.preset = "
+                          "\"robot\" use kind = \"hinf\"")
+    for k in t:
+        if k in _HINF_KEYS and k not in _LQR_KEYS:
+            raise ConfigError(f"design.{k}: only with kind = \"hinf\"")
+    _check_keys("design", t, list(_LQR_KEYS))
     Q = _numbers("design.Q", t.get("Q", [1.0] * 4), 4)
     for i, q in enumerate(Q):
         if q <= 0:
@@ -205,13 +311,23 @@ def _parse_design(t: dict, model: ModelConfig) -> DesignConfig:
     return DesignConfig(kind, Q, R, tuple(tune), r_bounds, spread)
 
 
-def _parse_constraint(t: dict) -> Constraint:
-    _check_keys("constraint", t, ["torque_limit_Nm", "gain_norm_max", "sharpness"])
-    kw = {k: _positive(f"constraint.{k}", v) for k, v in t.items()}
-    if "torque_limit_Nm" not in kw and "gain_norm_max" not in kw:
+def _parse_constraint(t: dict, design: DesignConfig) -> Constraint:
+    _check_keys("constraint", t, ["torque_limit_Nm", "gain_norm_max", "sharpness", "fidelity"])
+    kw = {k: _positive(f"constraint.{k}", v) for k, v in t.items() if k != "fidelity"}
+    fidelity = _string("constraint.fidelity", t.get("fidelity", "rigid"), ("rigid", "lag"))
+    if design.kind == "hinf":
+        if fidelity != "lag":
+            raise ConfigError("constraint.fidelity: design.kind = \"hinf\" is tuned on the robot's torque-lag "
+                              "plant; set fidelity = \"lag\"")
+        if "gain_norm_max" in kw:
+            raise ConfigError("constraint.gain_norm_max: bounds a state-feedback gain; not with design.kind = "
+                              "\"hinf\" (its gains follow from the cutoffs)")
+    elif fidelity == "lag":
+        raise ConfigError("constraint.fidelity: \"lag\" is the robot's plant; only with design.kind = \"hinf\"")
+    if "torque_limit_Nm" not in kw and "gain_norm_max" not in kw and fidelity == "rigid":
         raise ConfigError("constraint: give torque_limit_Nm and/or gain_norm_max (with unlimited torque, larger "
                           "gains always enlarge the basin)")
-    return _wrap(lambda: Constraint(**kw))
+    return _wrap(lambda: Constraint(**kw, fidelity=fidelity))
 
 
 def _parse_goal(t: dict, design: DesignConfig) -> GoalConfig:
@@ -267,35 +383,56 @@ def _parse_optimizer(t: dict) -> tuple[OptimizerSpec, float]:
 def _parse_verify(t: dict, criteria: CriteriaConfig) -> VerifyConfig:
     from jaxacrobot.roa.grid import offsets_deg
 
-    _check_keys("verify", t, ["grids_deg", "dt"])
+    _check_keys("verify", t, ["grids_deg", "dt", "span_deg"])
+    span = _positive("verify.span_deg", t.get("span_deg", 180.0))
+    if span > 180.0:
+        raise ConfigError(f"verify.span_deg: must be <= 180, got {span!r}")
     raw = t.get("grids_deg", [10.0, 5.0])
     if not isinstance(raw, list) or not raw:
         raise ConfigError(f"verify.grids_deg: expected a non-empty list of steps (deg), got {raw!r}")
     grids = _numbers("verify.grids_deg", raw)
     for i, s in enumerate(grids):
         _positive(f"verify.grids_deg[{i}]", s)
-        _wrap(offsets_deg, (-180.0, 180.0, s), f"verify.grids_deg[{i}]")
+        _wrap(offsets_deg, (-span, span, s), f"verify.grids_deg[{i}]")
     if len(set(grids)) != len(grids):
         raise ConfigError("verify.grids_deg: steps must be distinct")
     dt = _positive("verify.dt", t.get("dt", DEFAULT_DT))
     steps = round(criteria.horizon_s / dt)
     if abs(steps * dt - criteria.horizon_s) > 1e-9 * criteria.horizon_s:
         raise ConfigError(f"verify.dt: the horizon {criteria.horizon_s:g} s is not a whole number of {dt:g} s steps")
-    return VerifyConfig(grids, dt)
+    return VerifyConfig(grids, dt, span)
 
 
-def _parse_baselines(raw, model: ModelConfig) -> tuple[BaselineConfig, ...]:
+def _parse_baselines(raw, model: ModelConfig, design: DesignConfig) -> tuple[BaselineConfig, ...]:
     if not isinstance(raw, list):
         raise ConfigError(f"baseline: expected an array of tables [[baseline]], got {raw!r}")
     out, seen = [], set()
     for i, t in enumerate(raw):
         key = f"baseline[{i}]"
         t = _table(key, t)
-        _check_keys(key, t, ["name", "K", "Q", "R", "r"])
         name = _string(f"{key}.name", t.get("name"))
         if name in seen:
             raise ConfigError(f"{key}.name: {name!r} given twice")
         seen.add(name)
+        if design.kind == "hinf":
+            _check_keys(key, t, ["name", "robot_lqr", "cutoffs"])
+            if ("robot_lqr" in t) == ("cutoffs" in t):
+                raise ConfigError(f"{key}: give either robot_lqr (4 or 5) or cutoffs = [fc1, fc2, fh, fn]")
+            if "robot_lqr" in t:
+                n = t["robot_lqr"]
+                if n not in (4, 5) or isinstance(n, bool):
+                    raise ConfigError(f"{key}.robot_lqr: expected 4 or 5 (states of the robot LQR), got {n!r}")
+                out.append(BaselineConfig(name, robot_lqr=n))
+            else:
+                c = _numbers(f"{key}.cutoffs", t["cutoffs"], 4)
+                for j, v in enumerate(c):
+                    _positive(f"{key}.cutoffs[{j}]", v)
+                out.append(BaselineConfig(name, cutoffs=c))
+            continue
+        for k in ("robot_lqr", "cutoffs"):
+            if k in t:
+                raise ConfigError(f"{key}.{k}: only with design.kind = \"hinf\"")
+        _check_keys(key, t, ["name", "K", "Q", "R", "r"])
         if ("K" in t) == ("Q" in t or "R" in t):
             raise ConfigError(f"{key}: give either K or Q and R")
         K = _numbers(f"{key}.K", t["K"], 4) if "K" in t else None
@@ -335,7 +472,7 @@ def parse_tune_config(doc: dict) -> TuneConfig:
     return TuneConfig(
         model=model,
         design=design,
-        constraint=_parse_constraint(_table("constraint", doc["constraint"])),
+        constraint=_parse_constraint(_table("constraint", doc["constraint"]), design),
         goal=_parse_goal(_table("goal", doc.get("goal", {})), design),
         surrogate=_parse_surrogate(_table("surrogate", doc.get("surrogate", {})), criteria),
         optimizer=opt,
@@ -345,7 +482,7 @@ def parse_tune_config(doc: dict) -> TuneConfig:
         verify=_parse_verify(_table("verify", doc.get("verify", {})), criteria),
         criteria=criteria,
         devices=_int("sim.devices", sim.get("devices", 0)),
-        baselines=_parse_baselines(doc.get("baseline", []), model),
+        baselines=_parse_baselines(doc.get("baseline", []), model, design),
         name=name,
     )
 
@@ -364,16 +501,19 @@ def tune_to_toml(cfg: TuneConfig) -> str:
     c = cfg.constraint
     sections = {
         "model": {"preset": cfg.model.preset, **dict(cfg.model.overrides)},
-        "design": {k: v for k, v in dataclasses.asdict(cfg.design).items() if v is not None},
+        "design": cfg.design.fields(),
         "constraint": {k: v for k, v in (("torque_limit_Nm", c.torque_limit_Nm), ("gain_norm_max", c.gain_norm_max),
-                                         ("sharpness", c.sharpness)) if v is not None},
+                                         ("sharpness", c.sharpness),
+                                         ("fidelity", None if c.fidelity == "rigid" else c.fidelity))
+                       if v is not None},
         "goal": ({"kind": cfg.goal.kind} if cfg.goal.kind == "count"
                  else dataclasses.asdict(cfg.goal)),
         "surrogate": {k: v for k, v in cfg.surrogate._asdict().items() if k != "limit_deg"},
         "optimizer": {**dataclasses.asdict(cfg.optimizer), "penalty": cfg.penalty},
         "random_search": {"seed": cfg.seed},
         "grid": dataclasses.asdict(cfg.grid),
-        "verify": dataclasses.asdict(cfg.verify),
+        "verify": {k: v for k, v in dataclasses.asdict(cfg.verify).items()
+                   if not (k == "span_deg" and v == 180.0)},
         "criteria": dataclasses.asdict(cfg.criteria),
         "sim": {"devices": cfg.devices},
     }

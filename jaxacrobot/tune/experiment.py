@@ -28,16 +28,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxacrobot.config import ConfigError
-from jaxacrobot.control.controllers import StateFeedback
+from jaxacrobot.control.controllers import LinearController, StateFeedback, closed_loop
 from jaxacrobot.control.linearize import linearize
 from jaxacrobot.control.lqr import lqr
-from jaxacrobot.model.equilibria import upright
+from jaxacrobot.model.equilibria import equilibrium, upright
+from jaxacrobot.model.robot import plant_state, robot_lqr
 from jaxacrobot.roa.grid import GridSpec, make_grid
 from jaxacrobot.roa.sweep import Criteria
 from jaxacrobot.tune.config import TuneConfig, config_key, load_tune_config, tune_to_toml
 from jaxacrobot.tune.objective import Goal, Problem
 from jaxacrobot.tune.optimize import optimize, temperature_at
-from jaxacrobot.tune.parametrize import LQRParametrization, RadiusBounds
+from jaxacrobot.tune.parametrize import HinfCutoffs, LQRParametrization, RadiusBounds
+from jaxacrobot.tune.plant import plants
 from jaxacrobot.tune.search import random_search
 from jaxacrobot.tune.verify import exact_count, full_grid
 
@@ -46,10 +48,26 @@ __all__ = ["main", "run_tune", "build_problem"]
 _Q_INDEX = {"q1": 0, "q2": 1, "q1dot": 2, "q2dot": 3}
 
 
+def plant_set_point(cfg: TuneConfig, p) -> np.ndarray:
+    """The simulated plant's set point: the upright (rigid) or the robot's balance point at
+    ``design.set_point_deg`` with its holding torque as ``tau2`` (lag)."""
+    if cfg.constraint.fidelity == "lag":
+        x4, tau = equilibrium(p, math.radians(cfg.design.set_point_deg))
+        return np.asarray(plant_state(p, "lag", x4, tau))
+    return np.asarray(upright(p)[0])
+
+
 def build_problem(cfg: TuneConfig) -> Problem:
-    """The config's :class:`~jaxacrobot.tune.objective.Problem` (LQR parametrization, training grid)."""
+    """The config's :class:`~jaxacrobot.tune.objective.Problem` (parametrization, training grid)."""
     p = cfg.model.build()
     d = cfg.design
+    if d.kind == "hinf":
+        par = HinfCutoffs(base=p, q1_deg=d.set_point_deg, start=(d.fc1, d.fc2, d.fh, d.fn), tune=d.tune,
+                          q1_range_deg=d.q1_range_deg, points=d.points, margin=d.margin,
+                          gamma_range=d.gamma_range, rtol=d.rtol, log_spread=d.log_spread)
+        grid = make_grid(plant_set_point(cfg, p), GridSpec(cfg.grid.q1_deg, cfg.grid.q2_deg))
+        return Problem(par, cfg.constraint, Goal(cfg.goal.kind, cfg.goal.coverage), grid.x0, cfg.surrogate,
+                       penalty=cfg.penalty, devices=cfg.devices)
     par = LQRParametrization(
         base=p, q_diag=d.Q, R=d.R,
         tune_q=tuple(_Q_INDEX[n] for n in d.tune if n in _Q_INDEX),
@@ -78,25 +96,92 @@ def _lqr_gain(p, Q, R) -> np.ndarray:
     return np.asarray(lqr(A, B, jnp.diag(jnp.asarray(Q, dtype=float)), jnp.asarray([[float(R)]])).K[0])
 
 
+_ALL_CUTOFFS = ("fc1", "fc2", "fh", "fn")
+_HINF_BUILDERS: dict = {}
+
+
+def _hinf_builder(par: HinfCutoffs):
+    """Jitted ``log cutoffs (4,) -> (Design, gamma_opt, gamma)`` at hinfsyn's default bisection
+    (``1e-6 .. 1e6``, rtol 1e-7): the synthesis every reported and recounted controller gets,
+    the one :func:`jaxacrobot.synth.design_hinf` runs. One compile for all of a run's designs."""
+    full = dataclasses.replace(par, tune=_ALL_CUTOFFS, gamma_range=(1e-6, 1e6), rtol=1e-7)
+    if full not in _HINF_BUILDERS:
+        def build(logc):
+            theta = {f"log_{n}": logc[i] for i, n in enumerate(_ALL_CUTOFFS)}
+            res, _ = full.synthesize(theta)
+            return full.build(theta), res.gamma_opt, res.gamma
+
+        _HINF_BUILDERS[full] = jax.jit(build)
+    return _HINF_BUILDERS[full]
+
+
+def _hinf_design(par: HinfCutoffs, cutoffs: dict) -> dict:
+    design, gopt, gamma = _hinf_builder(par)(jnp.log(jnp.asarray([float(cutoffs[n]) for n in _ALL_CUTOFFS])))
+    c = design.controller
+    ctrl = LinearController(*(np.asarray(m) for m in (c.A, c.B, c.C, c.D)), np.asarray(c.x_eq), float(c.u_eq))
+    info = {"cutoffs_hz": {n: float(cutoffs[n]) for n in _ALL_CUTOFFS}, "gamma_opt": float(gopt),
+            "gamma": float(gamma), "hinf_ok": bool(design.ok), "order": int(ctrl.state_size),
+            "synthesis": "hinfsyn defaults (gamma in 1e-6..1e6, rtol 1e-7), margin "
+                         f"{par.margin:g}, uncertainty {list(par.q1_range_deg)} deg, {par.points} points"}
+    return {"acrobot": par.base, "controller": ctrl, "info": info}
+
+
 def _design_of_theta(problem: Problem, theta: dict) -> dict:
     par = problem.parametrization
+    if isinstance(par, HinfCutoffs):
+        return _hinf_design(par, {n: float(v) for n, v in par.cutoffs(theta).items()})
     info = par.describe(theta)
     p = _concrete(par.base, info["r"])
-    return {"acrobot": p, "K": np.asarray(info["K"]), "info": info}
+    return {"acrobot": p, "K": np.asarray(info["K"]), "controller": _state_feedback(p, info["K"]), "info": info}
 
 
-def _design_entry(cfg: TuneConfig, p, K, extra: dict) -> dict:
+def closed_loop_poles(cfg: TuneConfig, p, controller) -> dict:
+    """Eigenvalues of the linearized closed loop (simulated plant + controller) at the set point.
+
+    ``max_abs_eig_x_dt`` is the fastest pole's ``|lambda| dt`` at the surrogate's step: RK4 is
+    stable on the negative real axis up to 2.79 and on the imaginary axis up to 2.83.
+    """
+    x_eq = plant_set_point(cfg, p)
+    hard = plants(cfg.constraint.fidelity)[1]
+    from jaxacrobot.tune.plant import PlantParams
+
+    pp = PlantParams(p, jnp.asarray(math.inf), jnp.asarray(8.0))
+    F = closed_loop(lambda x, u: hard(pp, x, u), controller, x_eq.shape[0])
+    xi = jnp.concatenate([jnp.asarray(x_eq), jnp.zeros(controller.state_size, dtype=jnp.float64)])
+    eig = np.linalg.eigvals(np.asarray(jax.jacfwd(F)(xi)))
+    return {"max_real_eig": float(np.max(eig.real)), "max_abs_eig": float(np.max(np.abs(eig))),
+            "max_abs_eig_x_dt": float(np.max(np.abs(eig)) * cfg.surrogate.dt), "surrogate_dt": cfg.surrogate.dt,
+            "stable": bool(np.max(eig.real) < 0)}
+
+
+def _controller_doc(controller) -> dict:
+    x_eq = [float(v) for v in np.asarray(controller.x_eq)]
+    if isinstance(controller, LinearController):
+        return {"kind": "linear", **{k: np.asarray(getattr(controller, k)).tolist() for k in ("A", "B", "C", "D")},
+                "x_eq": x_eq, "u_eq": float(controller.u_eq), "order": int(controller.state_size),
+                "convention": "u = u_eq + C z + D (x[:4] - x_eq), z' = A z + B (x[:4] - x_eq)"}
+    return {"kind": "state_feedback", "K": [float(v) for v in np.asarray(controller.K).ravel()],
+            "x_eq": x_eq, "u_eq": float(controller.u_eq)}
+
+
+def _design_entry(cfg: TuneConfig, p, controller, extra: dict) -> dict:
     gmax = cfg.constraint.gain_norm_max
-    norm = float(np.linalg.norm(K))
-    x_eq, u_eq = upright(p)
-    return {
+    if isinstance(controller, LinearController):
+        norm = float(np.linalg.norm(np.asarray(controller.D), 2))
+        feasible = bool(extra.get("design", {}).get("hinf_ok", True))
+    else:
+        norm = float(np.linalg.norm(np.asarray(controller.K)))
+        feasible = bool(gmax is None or norm <= gmax)
+    entry = {
         **extra,
         "model": {"preset": cfg.model.preset, **p.to_dict()},
-        "controller": {"kind": "state_feedback", "K": [float(v) for v in K],
-                       "x_eq": [float(v) for v in np.asarray(x_eq)], "u_eq": float(u_eq)},
+        "controller": _controller_doc(controller),
         "gain_norm": norm,
-        "feasible": bool(gmax is None or norm <= gmax),
+        "feasible": feasible,
     }
+    if cfg.constraint.fidelity == "lag":
+        entry["closed_loop"] = closed_loop_poles(cfg, p, controller)
+    return entry
 
 
 class _Bar:
@@ -140,13 +225,15 @@ class _Cache:
             os.replace(tmp, self.path)
 
 
-def _count(cache: _Cache, cfg: TuneConfig, key: str, p, K, grid: GridSpec) -> dict:
+def _count(cache: _Cache, cfg: TuneConfig, key: str, p, controller, grid: GridSpec) -> dict:
     hit = cache.get(key)
     if hit is not None:
         return hit
+    if not hasattr(controller, "output"):  # a gain K
+        controller = _state_feedback(p, controller)
     crit = Criteria(cfg.criteria.horizon_s, cfg.criteria.tolerance_deg, cfg.criteria.limit_deg)
-    res = exact_count(p, _state_feedback(p, K), cfg.constraint.torque_limit_Nm, grid, crit, cfg.verify.dt,
-                      devices=cfg.devices or None)
+    res = exact_count(p, controller, cfg.constraint.torque_limit_Nm, grid, crit, cfg.verify.dt,
+                      devices=cfg.devices or None, fidelity=cfg.constraint.fidelity, x_eq=plant_set_point(cfg, p))
     out = {"count": res["count"], "total": res["total"], "certified_early": res["certified_early"],
            "sweep_s": res["sweep_s"], "converged": res["converged"].astype(int).tolist(),
            "q1_offsets_deg": res["q1_offsets_deg"].tolist(), "q2_offsets_deg": res["q2_offsets_deg"].tolist()}
@@ -251,7 +338,7 @@ def run_tune(cfg: TuneConfig, out_dir, *, resume: bool = True, progress: bool | 
     def exact_theta(theta):
         d = _design_of_theta(problem, theta)
         return _count(cache, cfg, f"history@{json.dumps({k: float(v) for k, v in sorted(theta.items())})}",
-                      d["acrobot"], d["K"], train)["count"]
+                      d["acrobot"], d["controller"], train)["count"]
 
     # 1. the gradient run
     bar = _Bar(f"{label}: gradient", progress)
@@ -287,24 +374,38 @@ def run_tune(cfg: TuneConfig, out_dir, *, resume: bool = True, progress: bool | 
     # 3. the designs, all under the same constraint
     from jaxacrobot.tune.optimize import theta_of_row
 
-    designs = {}
+    designs, ctrls = {}, {}
     start = _design_of_theta(problem, par.init())
-    designs["start"] = _design_entry(cfg, start["acrobot"], start["K"], {"design": start["info"]})
+    designs["start"] = _design_entry(cfg, start["acrobot"], start["controller"], {"design": start["info"]})
+    ctrls["start"] = (start["acrobot"], start["controller"])
     tuned = _design_of_theta(problem, theta_of_row(rows[tuned_idx]))
-    designs["tuned"] = _design_entry(cfg, tuned["acrobot"], tuned["K"],
+    designs["tuned"] = _design_entry(cfg, tuned["acrobot"], tuned["controller"],
                                      {"design": tuned["info"], "iteration": rows[tuned_idx]["iteration"],
                                       "surrogate_hard_count": rows[tuned_idx]["hard_count"]})
+    ctrls["tuned"] = (tuned["acrobot"], tuned["controller"])
     if rs_doc["best"] is not None:
         rb = rs_doc["rows"][rs_doc["best"]]
         rsd = _design_of_theta(problem, theta_of_row(rb))
-        designs["random_search"] = _design_entry(cfg, rsd["acrobot"], rsd["K"],
+        designs["random_search"] = _design_entry(cfg, rsd["acrobot"], rsd["controller"],
                                                  {"design": rsd["info"], "sample": rb["iteration"],
                                                   "surrogate_hard_count": rb["hard_count"]})
+        ctrls["random_search"] = (rsd["acrobot"], rsd["controller"])
     for b in cfg.baselines:
-        p = par.base if b.r is None else _concrete(par.base, b.r)
-        K = np.asarray(b.K) if b.K is not None else _lqr_gain(p, b.Q, b.R)
-        extra = {"given": "K"} if b.K is not None else {"given": "lqr", "Q_diag": list(b.Q), "R": b.R}
-        designs[f"baseline:{b.name}"] = _design_entry(cfg, p, K, extra)
+        if b.robot_lqr is not None:
+            p = par.base
+            lq = robot_lqr(p, math.radians(cfg.design.set_point_deg), "lag" if b.robot_lqr == 5 else "ideal")
+            c = StateFeedback(np.asarray(lq.K), np.asarray(lq.x_eq), float(lq.u_eq))
+            extra = {"given": f"robot_lqr, {b.robot_lqr} states (the paper's weights)", "lqr_ok": bool(lq.ok)}
+        elif b.cutoffs is not None:
+            hd = _hinf_design(par, dict(zip(_ALL_CUTOFFS, b.cutoffs)))
+            p, c, extra = hd["acrobot"], hd["controller"], {"given": "cutoffs", "design": hd["info"]}
+        else:
+            p = par.base if b.r is None else _concrete(par.base, b.r)
+            K = np.asarray(b.K) if b.K is not None else _lqr_gain(p, b.Q, b.R)
+            extra = {"given": "K"} if b.K is not None else {"given": "lqr", "Q_diag": list(b.Q), "R": b.R}
+            c = _state_feedback(p, K)
+        designs[f"baseline:{b.name}"] = _design_entry(cfg, p, c, extra)
+        ctrls[f"baseline:{b.name}"] = (p, c)
 
     # 4. exact recount on every verification grid
     t0 = time.perf_counter()
@@ -315,8 +416,8 @@ def run_tune(cfg: TuneConfig, out_dir, *, resume: bool = True, progress: bool | 
     for step in cfg.verify.grids_deg:
         gname = _grid_name(step)
         for name, d in designs.items():
-            p = _concrete(par.base, d["model"]["r"])
-            c = _count(cache, cfg, f"{name}@{gname}", p, np.asarray(d["controller"]["K"]), full_grid(step))
+            p, ctrl = ctrls[name]
+            c = _count(cache, cfg, f"{name}@{gname}", p, ctrl, full_grid(step, cfg.verify.span_deg))
             d.setdefault("count", {})[gname] = c["count"]
             d.setdefault("certified_early", {})[gname] = c["certified_early"]
             d.setdefault("sweep_s", {})[gname] = c["sweep_s"]
@@ -358,7 +459,7 @@ def run_tune(cfg: TuneConfig, out_dir, *, resume: bool = True, progress: bool | 
             d = _design_entry(cfg, p, K, {"design": {"Q_diag": list(q), "R": R, "r": found}})
             for step in cfg.verify.grids_deg:
                 gname = _grid_name(step)
-                c = _count(cache, cfg, f"bisected@{gname}", p, K, full_grid(step))
+                c = _count(cache, cfg, f"bisected@{gname}", p, K, full_grid(step, cfg.verify.span_deg))
                 d.setdefault("count", {})[gname] = c["count"]
                 d.setdefault("certified_early", {})[gname] = c["certified_early"]
                 d.setdefault("sweep_s", {})[gname] = c["sweep_s"]
@@ -406,10 +507,11 @@ def _result_doc(cfg, problem, designs, rows, rs_doc, codesign, timing) -> dict:
     reported = "bisected" if "bisected" in designs else "tuned"
     top = designs[reported]
     grids = [_grid_name(s) for s in cfg.verify.grids_deg]
+    span = cfg.verify.span_deg
     baselines = {k.split(":", 1)[1]: v for k, v in designs.items() if k.startswith("baseline:")}
     rs = designs.get("random_search")
     comparison = comparison_table(designs, reported, grids, cfg.goal.kind, cfg.goal.coverage,
-                                  {g: maps_total(st) for g, st in zip(grids, cfg.verify.grids_deg)})
+                                  {g: maps_total(st, span) for g, st in zip(grids, cfg.verify.grids_deg)})
     n_grad = sum(1 for r in rows)
     return {
         "name": cfg.name,
@@ -423,8 +525,10 @@ def _result_doc(cfg, problem, designs, rows, rs_doc, codesign, timing) -> dict:
         "feasible": top["feasible"],
         "constraint": cfg.constraint.to_dict(),
         "grid": {"training": dataclasses.asdict(cfg.grid),
-                 "verify": {_grid_name(s): {"q1_deg": [-180.0, 180.0, s], "q2_deg": [-180.0, 180.0, s]}
-                            for s in cfg.verify.grids_deg}},
+                 "verify": {_grid_name(s): {"q1_deg": [-span, span, s], "q2_deg": [-span, span, s]}
+                            for s in cfg.verify.grids_deg},
+                 "offsets_from": ("the set point" if cfg.constraint.fidelity == "lag" else "upright"),
+                 **({"set_point_deg": cfg.design.set_point_deg} if cfg.design.kind == "hinf" else {})},
         "criteria": {**dataclasses.asdict(cfg.criteria), "dt": cfg.verify.dt, "integrator": "rk4",
                      "certificate": "jaxacrobot.roa.certify (early retirement; map identical to full horizon)",
                      "zero_initial_velocities": True},
@@ -433,12 +537,13 @@ def _result_doc(cfg, problem, designs, rows, rs_doc, codesign, timing) -> dict:
                       "soft_count": "sum sigmoid(margin / temperature)" if cfg.surrogate.score == "final"
                       else "sum of time-averaged sigmoid(margin(x_t) / temperature)",
                       "hard_count": "#(margin > 0)", "integrator": "rk4",
-                      "plant": ("smooth saturation" if cfg.constraint.torque_limit_Nm is not None
-                                else "no torque limit")},
+                      "plant": (("torque-lag, " if cfg.constraint.fidelity == "lag" else "")
+                                + ("smooth saturation" if cfg.constraint.torque_limit_Nm is not None
+                                   else "no torque limit"))},
         "optimizer": {**dataclasses.asdict(cfg.optimizer), "penalty": cfg.penalty, "method": "adam"},
         "count_before": designs["start"]["count"],
         "count_after": top["count"],
-        "total": {g: maps_total(s) for g, s in zip(grids, cfg.verify.grids_deg)},
+        "total": {g: maps_total(s, span) for g, s in zip(grids, cfg.verify.grids_deg)},
         "start": designs["start"],
         "tuned": designs["tuned"],
         "baselines": baselines,
@@ -494,8 +599,8 @@ def comparison_table(designs: dict, reported: str, grids: list, goal: str, cover
     return out
 
 
-def maps_total(step: float) -> int:
-    n = int(round(360.0 / step)) + 1
+def maps_total(step: float, span: float = 180.0) -> int:
+    n = int(round(2.0 * span / step)) + 1
     return n * n
 
 

@@ -17,7 +17,9 @@ of Powell-Hestenes-Rockafellar for inequalities,
 
 A torque limit is not a constraint on ``theta`` but part of the plant: the surrogate
 simulates a smooth saturation (:func:`~jaxacrobot.tune.plant.soft_saturate`), the exact
-verification a hard clip.
+verification a hard clip. So is the actuator's dynamics: ``fidelity = "lag"`` simulates the
+robot's 5-state torque-lag plant (the force loop as a first-order lag), which is what limits
+an H-infinity design of the cutoffs (a design that ignores the lag destabilizes the loop).
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
 from jaxacrobot._types import Array
-from jaxacrobot.tune.plant import PlantParams, smooth_saturated_dynamics
+from jaxacrobot.tune.plant import PlantParams, plants
 from jaxacrobot.tune.surrogate import Margins, SurrogateSpec, hard_fraction, margins
 
 __all__ = ["Constraint", "Goal", "Problem", "Evaluation", "evaluate", "constraint_names", "al_update",
@@ -47,25 +49,36 @@ class Constraint:
         torque_limit_Nm: joint-2 torque limit in the simulated plant (N m), or None.
         gain_norm_max: bound on the state-feedback gain's 2-norm (N m per state unit), or None.
         sharpness: even exponent of the surrogate's smooth saturation (dimensionless).
+        fidelity: the simulated plant: ``"rigid"`` (the 4-state Acrobot, torque input) or
+            ``"lag"`` (the robot's 5-state torque-lag plant; enough of a constraint by itself
+            for an H-infinity design, whose gains are not free parameters).
     """
 
     torque_limit_Nm: float | None = None
     gain_norm_max: float | None = None
     sharpness: float = 8.0
+    fidelity: str = "rigid"
 
     def __post_init__(self):
+        if self.fidelity not in ("rigid", "lag"):
+            raise ValueError(f"constraint.fidelity: expected \"rigid\" or \"lag\", got {self.fidelity!r}")
         for name in ("torque_limit_Nm", "gain_norm_max"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
                 raise ValueError(f"constraint.{name}: must be a finite number > 0, got {v!r}")
         if not (self.sharpness >= 2 and float(self.sharpness).is_integer() and int(self.sharpness) % 2 == 0):
             raise ValueError(f"constraint.sharpness: must be an even integer >= 2, got {self.sharpness!r}")
-        if self.torque_limit_Nm is None and self.gain_norm_max is None:
+        if self.torque_limit_Nm is None and self.gain_norm_max is None and self.fidelity == "rigid":
             raise ValueError("constraint: state torque_limit_Nm and/or gain_norm_max (with unlimited torque, "
                              "larger gains always enlarge the basin)")
 
     def to_dict(self) -> dict:
         out = {}
+        if self.fidelity == "lag":
+            out["plant"] = ("torque-lag (5 states: the force loop as a first-order lag, "
+                            "jaxacrobot.model.robot.lag_dynamics), in the surrogate and the exact sweep")
+            if self.torque_limit_Nm is None:
+                out["torque_limit_Nm"] = None
         if self.torque_limit_Nm is not None:
             out["torque_limit_Nm"] = self.torque_limit_Nm
             out["surrogate_saturation"] = f"u / (1 + (u / limit)^{int(self.sharpness)})^(1/{int(self.sharpness)})"
@@ -150,7 +163,7 @@ class Evaluation(NamedTuple):
         hard: fraction with margin > 0 (the surrogate's hard count / N).
         diverged: fraction frozen by the surrogate's box.
         g: constraint values (<= 0 feasible).
-        gain_norm: ``||K||_2``.
+        gain_norm: ``||K||_2`` (``||D||_2`` of a dynamic controller, see :func:`static_gain`).
         r: wheel radius (m).
         ok: the synthesis succeeded.
     """
@@ -181,8 +194,10 @@ def sharded_margins(problem: Problem, params: PlantParams, controller, temperatu
     """
     x0s = jnp.asarray(problem.x0s)
     n = x0s.shape[0]
-    n_dev = min(problem.devices or len(jax.devices()), len(jax.devices()), n)
-    run = lambda pp, c, t, x: margins(smooth_saturated_dynamics, pp, c, x, problem.spec, t)
+    n_dev = min(problem.devices or len(jax.devices()), len(jax.devices()), n,
+                getattr(problem.parametrization, "max_devices", n))
+    smooth = plants(problem.constraint.fidelity)[0]
+    run = lambda pp, c, t, x: margins(smooth, pp, c, x, problem.spec, t)
     if n_dev == 1:
         return run(params, controller, temperature, x0s)
     pad = (-n) % n_dev
@@ -192,6 +207,12 @@ def sharded_margins(problem: Problem, params: PlantParams, controller, temperatu
     out = jax.shard_map(run, mesh=mesh, in_specs=(rep, rep, rep, ic), out_specs=ic, check_vma=False)(
         params, controller, temperature, x0s)
     return Margins(out.margin[:n], out.diverged[:n], out.dwell[:n])
+
+
+def static_gain(controller) -> Array:
+    """``K`` of a state feedback; for a dynamic controller its direct feedthrough ``D``
+    (the high-frequency gain), reported as ``gain_norm`` (only state feedback is bounded)."""
+    return controller.K if hasattr(controller, "K") else controller.D
 
 
 def _psi(g, lam, mu):
@@ -213,7 +234,7 @@ def evaluate(problem: Problem, theta: dict, temperature: Array, multipliers: Arr
     design = problem.parametrization.build(theta)
     m = sharded_margins(problem, plant_params(problem, design.acrobot), design.controller, temperature)
     soft = jnp.mean(m.dwell)
-    K = jnp.ravel(design.controller.K)
+    K = jnp.ravel(static_gain(design.controller))
     gain_norm = jnp.sqrt(jnp.sum(K * K))
     gs = []
     if problem.constraint.gain_norm_max is not None:

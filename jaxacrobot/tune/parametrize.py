@@ -1,8 +1,9 @@
 """Parametrizations: unconstrained vectors ``theta`` -> designs (plant + controller).
 
-A parametrization is a small frozen object with four methods, so new design spaces
-(e.g. the Butterworth cutoffs of an H-infinity synthesis, whose ``build`` would return
-a :class:`~jaxacrobot.control.controllers.LinearController`) plug into the same
+A parametrization is a small frozen object with four methods, so design spaces
+(the LQR weights and wheel radius of :class:`LQRParametrization`, the Butterworth cutoffs
+of the robot's H-infinity synthesis of :class:`HinfCutoffs`, whose ``build`` returns a
+:class:`~jaxacrobot.control.controllers.LinearController`) plug into the same
 objective, optimizer loop, random search and exact verification:
 
 * ``init() -> theta``: the starting point, a flat dict ``name -> ()`` float array;
@@ -21,6 +22,7 @@ subset can be tuned.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import NamedTuple
 
@@ -29,13 +31,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxacrobot._types import Array
-from jaxacrobot.control.controllers import StateFeedback
+from jaxacrobot.control.controllers import LinearController, StateFeedback
 from jaxacrobot.control.linearize import linearize
 from jaxacrobot.control.lqr import lqr
-from jaxacrobot.model.equilibria import upright
+from jaxacrobot.model.equilibria import equilibrium, upright
 from jaxacrobot.model.params import AcrobotParams
 
-__all__ = ["Design", "RadiusBounds", "LQRParametrization", "bounded", "unbounded"]
+__all__ = ["Design", "RadiusBounds", "LQRParametrization", "HinfCutoffs", "bounded", "unbounded"]
 
 
 class Design(NamedTuple):
@@ -180,3 +182,123 @@ def _with_radius(p: AcrobotParams, r: Array) -> AcrobotParams:
     leaves = list(leaves)
     leaves[names.index("r")] = r
     return jax.tree_util.tree_unflatten(treedef, leaves)
+
+
+_CUTOFFS = ("fc1", "fc2", "fh", "fn")
+
+
+@dataclasses.dataclass(frozen=True)
+class HinfCutoffs:
+    """The Butterworth cutoffs of the robot's H-infinity design (docs/hinf.md), in log space.
+
+    ``theta`` holds ``log_<name>`` (natural log of the cutoff in Hz) for the tuned names of
+    ``fc1, fc2`` (low-pass weights on dq1, dq2), ``fh`` (high-pass weight on dtau2) and
+    ``fn`` (high-pass noise weights); gains and orders stay at
+    :class:`~jaxacrobot.control.weights.Weights`' defaults. ``build`` runs the Sec. V
+    pipeline in pure JAX: the uncertainty model over ``q1_range_deg`` (computed once, it
+    does not depend on ``theta``), the weighted generalized plant, and
+    :func:`~jaxacrobot.control.hinf.hinfsyn` (gradient at the held level ``(1 + margin)
+    gamma_opt``, dgamma_opt/dtheta ignored), and places the 19-state controller at
+    ``q1_deg`` with its equilibrium and holding torque, as :func:`jaxacrobot.synth.hinf_controller`
+    does. A failed synthesis (``ok`` False, NaN-filled under ``jit``) returns the zero
+    controller (``u = u_eq``) with ``ok`` False, so nothing non-finite reaches the simulation
+    or its tangents.
+
+    Attributes:
+        base: the robot model (``model.robot()``).
+        q1_deg: the set point (deg) the controller is placed at.
+        start: starting cutoffs ``(fc1, fc2, fh, fn)`` (Hz), > 0.
+        tune: names of the tuned cutoffs (a subset of ``fc1, fc2, fh, fn``, in that order).
+        q1_range_deg: set-point range of the uncertainty model (deg).
+        points: linearizations of the uncertainty model.
+        margin: the controller's level above ``gamma_opt``.
+        gamma_range: ``(gamma_min, gamma_max)`` of the bisection.
+        rtol: the bisection's relative accuracy of ``gamma_opt``.
+        log_spread: random-search box half-width around the start (natural log of Hz).
+        gamma: synthesize at this fixed level instead of ``(1 + margin) gamma_opt`` (no
+            bisection; ``ok`` is False where it is not achievable). The gradient at the held
+            level equals the gradient with ``gamma`` fixed there, which is how the tests
+            compare it with finite differences.
+    """
+
+    base: AcrobotParams
+    q1_deg: float = 45.0
+    start: tuple[float, float, float, float] = (1.0, 1.0, 2.0, 10.0)
+    tune: tuple[str, ...] = ("fc1", "fc2", "fh")
+    q1_range_deg: tuple[float, float] = (30.0, 60.0)
+    points: int = 7
+    margin: float = 0.01
+    gamma_range: tuple[float, float] = (1e-6, 1e6)
+    rtol: float = 1e-7
+    log_spread: float = 1.0
+    gamma: float | None = None
+
+    #: the random search simulates every draw (a synthesis costs as much as a simulation)
+    precheck = False
+    #: the surrogate runs on one device: jitted with the synthesis and sharded over 2 host
+    #: devices it hung (every thread idle, as docs/hinf.md "Large vmaps on CPU" describes)
+    max_devices = 1
+
+    def __post_init__(self):
+        if len(self.start) != 4 or not all(v > 0 for v in self.start):
+            raise ValueError(f"start: expected 4 cutoffs > 0 (Hz), got {self.start!r}")
+        if not self.tune or len(set(self.tune)) != len(self.tune) or not all(n in _CUTOFFS for n in self.tune):
+            raise ValueError(f"tune: expected distinct names of {', '.join(_CUTOFFS)}, got {self.tune!r}")
+        if getattr(self.base, "actuator", None) is None:
+            raise ValueError("base: the H-infinity cutoffs need the robot model (model.robot())")
+
+    def names(self) -> tuple[str, ...]:
+        return tuple(f"log_{n}" for n in _CUTOFFS if n in self.tune)
+
+    def init(self) -> dict[str, Array]:
+        return {f"log_{n}": jnp.asarray(math.log(v), dtype=jnp.float64)
+                for n, v in zip(_CUTOFFS, self.start) if n in self.tune}
+
+    def bounds(self) -> dict[str, tuple[float, float]]:
+        return {k: (float(v) - self.log_spread, float(v) + self.log_spread) for k, v in self.init().items()}
+
+    def cutoffs(self, theta: dict[str, Array]) -> dict[str, Array]:
+        """``{fc1, fc2, fh, fn}`` (Hz) of ``theta``."""
+        return {n: (jnp.exp(theta[f"log_{n}"]) if n in self.tune else jnp.asarray(v, dtype=jnp.float64))
+                for n, v in zip(_CUTOFFS, self.start)}
+
+    def uncertainty(self):
+        return _uncertainty(self.base, self.q1_range_deg, self.points)
+
+    def synthesize(self, theta: dict[str, Array]):
+        """``(HinfResult, generalized plant)`` of ``theta`` (pure JAX)."""
+        from jaxacrobot.control.hinf import hinfsyn
+        from jaxacrobot.control.uncertain import generalized_plant
+        from jaxacrobot.control.weights import Weights
+
+        P = generalized_plant(self.uncertainty(), Weights(**self.cutoffs(theta)))
+        lo, hi = self.gamma_range
+        return hinfsyn(P, nmeas=4, ncon=1, gamma=self.gamma, margin=self.margin, gamma_min=lo, gamma_max=hi,
+                       rtol=self.rtol), P
+
+    def build(self, theta: dict[str, Array]) -> Design:
+        res, _ = self.synthesize(theta)
+        ok = jnp.asarray(res.ok)
+        mats = tuple(jnp.where(ok, m, 0.0) for m in res.controller)  # select: NaNs never enter
+        x4, tau = equilibrium(self.base, math.radians(self.q1_deg))
+        return Design(self.base, LinearController(*mats, x4, tau), ok)
+
+    def describe(self, theta: dict[str, Array]) -> dict:
+        res, _ = self.synthesize({k: jnp.asarray(v) for k, v in theta.items()})
+        return {
+            "cutoffs_hz": {n: float(v) for n, v in self.cutoffs(theta).items()},
+            "gamma_opt": float(res.gamma_opt),
+            "gamma": float(res.gamma),
+            "hinf_ok": bool(res.ok),
+            "order": int(np.asarray(res.controller[0]).shape[0]),
+        }
+
+
+@functools.lru_cache(maxsize=8)
+def _uncertainty(p: AcrobotParams, q1_range_deg: tuple, points: int):
+    from jaxacrobot.control.uncertain import uncertain_linearization
+
+    lo, hi = (math.radians(v) for v in q1_range_deg)
+    with jax.ensure_compile_time_eval():
+        unc = uncertain_linearization(p, lo, hi, points)
+    return jax.tree_util.tree_map(np.asarray, unc)

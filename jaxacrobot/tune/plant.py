@@ -12,13 +12,16 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from jaxacrobot._types import Array
 from jaxacrobot.model.mechanics import dynamics
 from jaxacrobot.model.params import AcrobotParams
+from jaxacrobot.model.robot import lag_dynamics
 
-__all__ = ["PlantParams", "saturated_dynamics", "soft_saturate", "smooth_saturated_dynamics"]
+__all__ = ["PlantParams", "saturated_dynamics", "soft_saturate", "smooth_saturated_dynamics",
+           "lag_saturated_dynamics", "smooth_lag_saturated_dynamics", "plants"]
 
 
 class PlantParams(NamedTuple):
@@ -73,3 +76,35 @@ def saturated_dynamics(params: PlantParams, x: Array, u: Array) -> Array:
 def smooth_saturated_dynamics(params: PlantParams, x: Array, u: Array) -> Array:
     """Acrobot dynamics behind :func:`soft_saturate` (the differentiable surrogate's plant)."""
     return dynamics(params.acrobot, x, soft_saturate(u, params.torque_limit, params.sharpness))
+
+
+def lag_saturated_dynamics(params: PlantParams, x: Array, u: Array) -> Array:
+    """The robot's 5-state torque-lag plant behind a hard clip of the command (exact sweep).
+
+    Args:
+        params: :class:`PlantParams` of a robot model (``acrobot.actuator`` set).
+        x: (5,) ``[q1, q2, q1dot, q2dot, tau2]``.
+        u: () torque command ``J F_d`` (N m).
+    """
+    return lag_dynamics(params.acrobot, x, jnp.clip(u, -params.torque_limit, params.torque_limit))
+
+
+_lag_batched = jax.vmap(lag_dynamics, in_axes=(None, 1, 0), out_axes=1)
+
+
+def smooth_lag_saturated_dynamics(params: PlantParams, x: Array, u: Array) -> Array:
+    """The torque-lag plant behind :func:`soft_saturate`, batched: ``x`` (5, N), ``u`` (N,)."""
+    return _lag_batched(params.acrobot, x, soft_saturate(u, params.torque_limit, params.sharpness))
+
+
+def plants(fidelity: str):
+    """``(smooth batched plant of the surrogate, hard single-state plant of the sweep)`` of a fidelity.
+
+    ``"rigid"``: the 4-state Acrobot driven by the joint torque; ``"lag"``: the robot's
+    5-state torque-lag plant (:func:`jaxacrobot.model.robot.lag_dynamics`).
+    """
+    if fidelity == "rigid":
+        return smooth_saturated_dynamics, saturated_dynamics
+    if fidelity == "lag":
+        return smooth_lag_saturated_dynamics, lag_saturated_dynamics
+    raise ValueError(f"constraint.fidelity: expected \"rigid\" or \"lag\", got {fidelity!r}")

@@ -4,7 +4,9 @@ Candidates are drawn uniformly in the parametrization's box (``bounds()``, in ``
 units: log-uniform weights, uniform radius). The gain bound is checked before simulating
 (an LQR solve costs nothing next to a simulation), so only feasible candidates are
 simulated and counted; the best is chosen by the same rule as the gradient run's
-(:func:`~jaxacrobot.tune.optimize.select_best`), on the same surrogate.
+(:func:`~jaxacrobot.tune.optimize.select_best`), on the same surrogate. For the
+H-infinity cutoffs every draw is simulated (no pre-check; see ``random_search``), one at a
+time: a ``jit(vmap(hinfsyn))`` over many plants can hang XLA's CPU runtime (docs/hinf.md).
 """
 
 from __future__ import annotations
@@ -74,7 +76,11 @@ def random_search(
     rng = np.random.default_rng(seed)
     gmax = problem.constraint.gain_norm_max
 
-    synth = _synthesis_fn(par)
+    # an LQR solve is free next to a simulation; an H-infinity synthesis is not (it is most of
+    # an evaluation), so HinfCutoffs (precheck = False) simulates every draw: a failed synthesis
+    # counts as a simulation and is never selected (ok False)
+    precheck = getattr(par, "precheck", True)
+    synth = _synthesis_fn(par) if precheck else None
     ev_fn = evaluate_fn(problem)
     lam = np.zeros(len(cnames))  # numpy inputs throughout: one compile-cache entry (see optimize)
     rows, draws = [], 0
@@ -82,9 +88,10 @@ def random_search(
     while len(rows) < simulations and draws < max_draws:
         draws += 1
         theta = {n: np.asarray(rng.uniform(*box[n]), dtype=np.float64) for n in names}
-        norm, ok = synth(theta)
-        if not bool(ok) or (gmax is not None and float(norm) > gmax):
-            continue
+        if precheck:
+            norm, ok = synth(theta)
+            if not bool(ok) or (gmax is not None and float(norm) > gmax):
+                continue
         t0 = time.perf_counter()
         ev = ev_fn(theta, np.asarray(temperature, dtype=np.float64), lam)
         row = _row(problem, len(rows), temperature, 0.0, ev, None, lam, theta, cnames, time.perf_counter() - t0)
