@@ -206,7 +206,11 @@ class _Progress:
 
 
 def _write_outputs(out_dir, files: dict) -> None:
-    """Write {name: bytes|callable(path)} into out_dir all-or-nothing (temp dir, then rename)."""
+    """Write {name: bytes|callable(path)} into out_dir all-or-nothing (temp dir, then rename).
+
+    Names may contain sub-folders (``maps/q45_lag_hinf/roa.json``); every file is written
+    before any is moved into place.
+    """
     import os
     import shutil
     import tempfile
@@ -220,12 +224,14 @@ def _write_outputs(out_dir, files: dict) -> None:
     try:
         for name, content in files.items():
             target = tmp / name
+            target.parent.mkdir(parents=True, exist_ok=True)
             if callable(content):
                 content(target)
             else:
                 target.write_bytes(content)
         out.mkdir(exist_ok=True)
         for name in files:
+            (out / name).parent.mkdir(parents=True, exist_ok=True)
             os.replace(tmp / name, out / name)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -247,6 +253,8 @@ def _run_one(cfg, out_dir, label: str) -> dict:
     bar = _Progress(label)
     try:
         doc = run_roa(cfg, progress=bar)
+    except ValueError as err:  # e.g. no stabilizing design at this set point
+        raise UsageError(str(err)) from None
     finally:
         bar.close()
     _write_outputs(out_dir, {
@@ -302,6 +310,25 @@ def _cmd_tune(args) -> int:
         raise UsageError(str(err)) from None
     before, after = doc.get("count_before"), doc.get("count_after")
     print(f"tune {args.config}: exact count {before} -> {after} of {doc.get('total')} -> {args.out}")
+    return 0
+
+
+def _cmd_synth(args) -> int:
+    from jaxacrobot.config import ConfigError
+
+    _setup_jax()
+    from jaxacrobot.synth import load_synth_config, run_synth
+
+    try:
+        cfg = load_synth_config(args.config)
+    except ConfigError as err:
+        raise UsageError(str(err)) from None
+    try:
+        summary, files = run_synth(cfg, log=lambda s: print(s, flush=True), progress_factory=_Progress)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    _write_outputs(args.out, files)
+    print(f"synth {cfg.name or args.config}: gamma {summary['gamma']:.4g}, {len(summary['maps'])} maps -> {args.out}")
     return 0
 
 
@@ -426,6 +453,11 @@ def _build_parser() -> argparse.ArgumentParser:
     resp.add_argument("--push", type=float, default=0.5, help="initial link-1 velocity, rad/s (default 0.5)")
     resp.add_argument("--duration", type=float, default=5.0, help="simulated time, s (default 5)")
     resp.set_defaults(func=_cmd_response)
+
+    syn = sub.add_parser("synth", help="H-infinity synthesis of a config, with maps against the robot LQRs")
+    syn.add_argument("config", help="synth config (TOML), e.g. experiments/configs/hinf_robot.toml")
+    syn.add_argument("--out", required=True, help="output directory: controller.json, Bode plots, maps/, summary")
+    syn.set_defaults(func=_cmd_synth)
 
     tn = sub.add_parser("tune", help="gradient-based tuning of a design, verified by exact ROA counts")
     tn.add_argument("config", help="tuning config (TOML), e.g. experiments/configs/tune_lqr_spong.toml")

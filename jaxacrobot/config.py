@@ -15,8 +15,15 @@ Schema of an ROA experiment (every section but ``[model]`` and
     q1_deg = 90.0      # required for the robot (its balance point from model.equilibrium)
     [plant]            # fidelity = "ideal" (4 states) | "lag" (5) | "pneumatic" (6); robot only
     fidelity = "ideal" # for lag/pneumatic
+    mass_scale = 1.0   # model error: the simulated plant's m1, m2 are this times the design
+    inertia_scale = 1.0  # model's (I1, I2 likewise); controllers are designed on the model
     [controller]       # kind = "state_feedback" (K = [...]) or "lqr" (Q = [diag...] or [[...]], R = ...)
                        # or "robot_lqr" (states = 4 | 5; Q, R optional: the paper's for 5 states)
+                       # or "hinf" (robot only; every key optional, defaults of HinfSpec):
+                       #   q1_range_deg = [30, 60], points = 7 (uncertainty model), margin = 0.01,
+                       #   order = 0 (0 = full, else balanced truncation to this order),
+                       #   fc1, fc2, fh, fn (weight cutoffs, Hz), g1, g2, gh, gn (gains),
+                       #   order1, order2, order_h, order_n (filter orders)
     kind = "state_feedback"
     K = [196.9, 147.8, 119.4, 70.4]
     [grid]             # [start, stop, step] in degrees, offsets from the set point, stop inclusive
@@ -26,6 +33,8 @@ Schema of an ROA experiment (every section but ``[model]`` and
     horizon_s = 20.0
     tolerance_deg = 5.0
     limit_deg = 720.0
+    reference = "set_point"  # or "rest": measure against where the closed loop rests (with a
+                             # model error the set point is no equilibrium; see run_roa)
     [sim]
     dt = 0.0005        # RK4 step (s)
     devices = 0        # 0 = all devices
@@ -39,7 +48,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ConfigError", "ModelConfig", "ControllerConfig", "SetpointConfig", "PlantConfig", "GridConfig",
+__all__ = ["ConfigError", "ModelConfig", "ControllerConfig", "HinfSpec", "SetpointConfig", "PlantConfig", "GridConfig",
            "CriteriaConfig",
            "SimConfig", "RoaConfig", "load_roa_config", "parse_roa_config", "to_toml", "DEFAULT_DT"]
 
@@ -82,12 +91,50 @@ class ModelConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class HinfSpec:
+    """The H-infinity design of ``[controller] kind = "hinf"`` (docs/hinf.md).
+
+    One controller for the whole set-point range: the uncertainty model spans the
+    linearizations at ``points`` equally spaced set points in ``q1_range_deg``; the
+    weights are :class:`jaxacrobot.control.weights.Weights` (cutoffs in Hz); the
+    controller is synthesized at ``(1 + margin) gamma_opt`` and, when ``order > 0``,
+    reduced to that order by balanced truncation.
+    """
+
+    q1_range_deg: tuple[float, float] = (30.0, 60.0)
+    points: int = 7
+    margin: float = 0.01
+    order: int = 0  # 0: the full controller
+    fc1: float = 1.0
+    fc2: float = 1.0
+    fh: float = 2.0
+    fn: float = 10.0
+    g1: float = 1.0
+    g2: float = 1.0
+    gh: float = 1.0
+    gn: float = 1.0
+    order1: int = 2
+    order2: int = 2
+    order_h: int = 3
+    order_n: int = 2
+
+    def weights(self):
+        from jaxacrobot.control.weights import Weights
+
+        return Weights(**{f: getattr(self, f) for f in _WEIGHT_FIELDS})
+
+
+_WEIGHT_FIELDS = ("fc1", "fc2", "fh", "fn", "g1", "g2", "gh", "gn", "order1", "order2", "order_h", "order_n")
+
+
+@dataclasses.dataclass(frozen=True)
 class ControllerConfig:
     kind: str
     K: tuple[float, ...] | None = None
     Q: tuple[tuple[float, ...], ...] | None = None
     R: float | None = None
     states: int = 4
+    hinf: HinfSpec | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,6 +145,15 @@ class SetpointConfig:
 @dataclasses.dataclass(frozen=True)
 class PlantConfig:
     fidelity: str = "ideal"
+    mass_scale: float = 1.0
+    inertia_scale: float = 1.0
+
+    def perturb(self, p):
+        """The simulated plant: ``p`` with m1, m2 and I1, I2 scaled (model error)."""
+        if self.mass_scale == 1.0 and self.inertia_scale == 1.0:
+            return p
+        return dataclasses.replace(p, m1=p.m1 * self.mass_scale, m2=p.m2 * self.mass_scale,
+                                   I1=p.I1 * self.inertia_scale, I2=p.I2 * self.inertia_scale)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,6 +167,7 @@ class CriteriaConfig:
     horizon_s: float = 20.0
     tolerance_deg: float = 5.0
     limit_deg: float = 720.0
+    reference: str = "set_point"  # or "rest": the closed loop's rest point (model errors)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -191,6 +248,8 @@ def _parse_controller(t: dict, n: int = 4) -> ControllerConfig:
         Q = tuple(_numbers("controller.Q", t["Q"], states)) if "Q" in t else None
         R = _positive("controller.R", t["R"]) if "R" in t else None
         return ControllerConfig(kind, Q=(Q,) if Q else None, R=R, states=states)
+    if kind == "hinf":
+        return ControllerConfig(kind, hinf=_parse_hinf(t))
     if kind == "state_feedback":
         _check_keys("controller", t, ["kind", "K"])
         if "K" not in t:
@@ -208,7 +267,50 @@ def _parse_controller(t: dict, n: int = 4) -> ControllerConfig:
             rows = tuple(tuple(d if i == j else 0.0 for j in range(n)) for i, d in enumerate(diag))
         R = _positive("controller.R", t.get("R", 1.0))
         return ControllerConfig(kind, Q=rows, R=R)
-    raise ConfigError(f"controller.kind: expected \"state_feedback\", \"lqr\" or \"robot_lqr\", got {kind!r}")
+    raise ConfigError(f"controller.kind: expected \"state_feedback\", \"lqr\", \"robot_lqr\" or \"hinf\", "
+                      f"got {kind!r}")
+
+
+def _integer(key: str, v: Any, lo: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+        raise ConfigError(f"{key}: expected an integer >= {lo}, got {v!r}")
+    return v
+
+
+def parse_uncertainty_range(section: str, t: dict) -> dict:
+    """``q1_range_deg = [low, high]`` (0 < low < high < 90) and ``points`` (>= 2) of an H-inf
+    design table, those present; errors name ``section.key``."""
+    kw: dict[str, Any] = {}
+    if "q1_range_deg" in t:
+        lo, hi = _numbers(f"{section}.q1_range_deg", t["q1_range_deg"], 2)
+        if not 0.0 < lo < hi < 90.0:
+            raise ConfigError(f"{section}.q1_range_deg: expected 0 < low < high < 90, got {[lo, hi]}")
+        kw["q1_range_deg"] = (lo, hi)
+    if "points" in t:
+        kw["points"] = _integer(f"{section}.points", t["points"], 2)
+    return kw
+
+
+def _parse_hinf(t: dict) -> HinfSpec:
+    names = [f.name for f in dataclasses.fields(HinfSpec)]
+    _check_keys("controller", t, ["kind", *names])
+    kw: dict[str, Any] = {}
+    kw.update(parse_uncertainty_range("controller", t))
+    if "margin" in t:
+        kw["margin"] = _number("controller.margin", t["margin"])
+        if kw["margin"] < 0:
+            raise ConfigError(f"controller.margin: must be >= 0, got {t['margin']!r}")
+    for k in ("order", "order1", "order2", "order_h", "order_n"):
+        if k in t:
+            kw[k] = _integer(f"controller.{k}", t[k], 0)
+    for k in ("fc1", "fc2", "fh", "fn", "g1", "g2", "gh", "gn"):
+        if k in t:
+            kw[k] = _positive(f"controller.{k}", t[k])
+    spec = HinfSpec(**kw)
+    full = 4 + spec.order1 + spec.order2 + spec.order_h + 4 * spec.order_n
+    if spec.order >= full:
+        raise ConfigError(f"controller.order: must be below the full order {full} (0 = full), got {spec.order}")
+    return spec
 
 
 def _parse_grid(t: dict) -> GridConfig:
@@ -229,7 +331,11 @@ def _parse_grid(t: dict) -> GridConfig:
 def _parse_criteria(t: dict) -> CriteriaConfig:
     names = [f.name for f in dataclasses.fields(CriteriaConfig)]
     _check_keys("criteria", t, names)
-    c = CriteriaConfig(**{k: _positive(f"criteria.{k}", v) for k, v in t.items()})
+    ref = t.get("reference", "set_point")
+    if ref not in ("set_point", "rest"):
+        raise ConfigError(f"criteria.reference: expected \"set_point\" or \"rest\", got {ref!r}")
+    c = CriteriaConfig(**{k: _positive(f"criteria.{k}", v) for k, v in t.items() if k != "reference"},
+                       reference=ref)
     if c.limit_deg <= c.tolerance_deg:
         raise ConfigError("criteria.limit_deg: must exceed criteria.tolerance_deg")
     return c
@@ -266,7 +372,8 @@ def parse_roa_config(doc: dict) -> RoaConfig:
     if model.preset != "robot" and q1 not in (None, 90.0):
         raise ConfigError("setpoint.q1_deg: spong and wheeled balance upright only (90)")
     pl = _table("plant", doc.get("plant", {}))
-    _check_keys("plant", pl, ["fidelity"])
+    _check_keys("plant", pl, ["fidelity", "mass_scale", "inertia_scale"])
+    scales = {k: _positive(f"plant.{k}", pl[k]) for k in ("mass_scale", "inertia_scale") if k in pl}
     fidelity = pl.get("fidelity", "ideal")
     if fidelity not in _FIDELITIES:
         raise ConfigError(f"plant.fidelity: expected one of {', '.join(_FIDELITIES)}, got {fidelity!r}")
@@ -274,17 +381,18 @@ def parse_roa_config(doc: dict) -> RoaConfig:
         raise ConfigError(f"plant.fidelity: {fidelity!r} needs the robot preset (its actuator)")
     ctrl = _table("controller", doc["controller"])
     controller = _parse_controller(ctrl)
-    if controller.kind == "robot_lqr" and model.preset != "robot":
-        raise ConfigError("controller.kind: robot_lqr needs the robot preset")
-    if controller.kind != "robot_lqr" and model.preset == "robot":
-        raise ConfigError("controller.kind: the robot preset takes kind = \"robot_lqr\"")
-    if controller.states == 5 and fidelity != "lag":
-        raise ConfigError("controller.states: a 5-state design measures tau2, a state of the lag plant only")
+    if controller.kind in ("robot_lqr", "hinf") and model.preset != "robot":
+        raise ConfigError(f"controller.kind: {controller.kind} needs the robot preset")
+    if controller.kind not in ("robot_lqr", "hinf") and model.preset == "robot":
+        raise ConfigError("controller.kind: the robot preset takes kind = \"robot_lqr\" or \"hinf\"")
+    if controller.states == 5 and fidelity == "ideal":
+        raise ConfigError("controller.states: a 5-state design measures tau2, which the ideal-torque plant "
+                          "lacks (use the lag or pneumatic plant)")
     return RoaConfig(
         model=model,
         controller=controller,
         setpoint=SetpointConfig(q1),
-        plant=PlantConfig(fidelity),
+        plant=PlantConfig(fidelity, **scales),
         grid=_parse_grid(_table("grid", doc.get("grid", {}))),
         criteria=criteria,
         sim=_parse_sim(_table("sim", doc.get("sim", {})), criteria.horizon_s),
@@ -337,6 +445,9 @@ def to_toml(cfg: RoaConfig) -> str:
     elif cfg.controller.kind == "lqr":
         ctrl["Q"] = [list(r) for r in cfg.controller.Q]
         ctrl["R"] = cfg.controller.R
+    elif cfg.controller.kind == "hinf":
+        ctrl.update({k: list(v) if isinstance(v, tuple) else v
+                     for k, v in dataclasses.asdict(cfg.controller.hinf).items()})
     else:
         ctrl["states"] = cfg.controller.states
         if cfg.controller.Q:
@@ -346,7 +457,7 @@ def to_toml(cfg: RoaConfig) -> str:
     sections = {
         "model": model,
         **({"setpoint": {"q1_deg": cfg.setpoint.q1_deg}} if cfg.setpoint.q1_deg is not None else {}),
-        "plant": {"fidelity": cfg.plant.fidelity},
+        "plant": dataclasses.asdict(cfg.plant),
         "controller": ctrl,
         "grid": dataclasses.asdict(cfg.grid),
         "criteria": dataclasses.asdict(cfg.criteria),

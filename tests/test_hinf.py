@@ -107,9 +107,12 @@ def unc(robot_params):
 
 @pytest.fixture(scope="module")
 def paper(unc):
-    P = generalized_plant(unc, Weights())
+    # fh = 5 Hz, the gamma-scan setting of docs/hinf.md (the default is 2 Hz since the 10 Hz
+    # force loop destabilizes fh = 5): its central controller is unstable, which exercises
+    # reduce's stable/unstable split on the paper plant.
+    P = generalized_plant(unc, Weights(fh=5.0))
     res = hinfsyn(P, 4, 1)
-    G = generalized_plant_statespace(unc, Weights())
+    G = generalized_plant_statespace(unc, Weights(fh=5.0))
     _, _, gam_slycot, _ = control.hinfsyn(G, 4, 1)
     return P, res, gam_slycot
 
@@ -380,13 +383,13 @@ def test_gradients_match_finite_differences(robot_params, paper):
     def pipeline(fc1, m2, gamma):
         p = dataclasses.replace(robot_params, m2=m2)
         unc = uncertain_linearization(p, 30 * DEG, 60 * DEG, 7)
-        res = hinfsyn(generalized_plant(unc, Weights(fc1=fc1)), 4, 1, gamma=gamma)
+        res = hinfsyn(generalized_plant(unc, Weights(fc1=fc1, fh=5.0)), 4, 1, gamma=gamma)
         return _scalar(res), res.ok
 
     def optimal(fc1, m2):  # gamma found by bisection, then held
         p = dataclasses.replace(robot_params, m2=m2)
         unc = uncertain_linearization(p, 30 * DEG, 60 * DEG, 7)
-        res = hinfsyn(generalized_plant(unc, Weights(fc1=fc1)), 4, 1)
+        res = hinfsyn(generalized_plant(unc, Weights(fc1=fc1, fh=5.0)), 4, 1)
         return _scalar(res), res.ok
 
     fc, m2 = 1.0, float(robot_params.m2)
@@ -458,13 +461,13 @@ def test_vmap_over_cutoffs_matches_eager(unc, paper):
     fcs = jnp.array([0.5, 1.0, 2.0])
 
     def syn(fc):
-        r = hinfsyn(generalized_plant(unc, Weights(fc1=fc, fc2=fc)), 4, 1)
+        r = hinfsyn(generalized_plant(unc, Weights(fc1=fc, fc2=fc, fh=5.0)), 4, 1)
         return r.gamma_opt, r.ok, r.controller[3]
 
     g, ok, Dk = jax.jit(jax.vmap(syn))(fcs)
     assert bool(jnp.all(ok))
     for k, fc in enumerate(np.asarray(fcs)):
-        r = hinfsyn(generalized_plant(unc, Weights(fc1=float(fc), fc2=float(fc))), 4, 1)
+        r = hinfsyn(generalized_plant(unc, Weights(fc1=float(fc), fc2=float(fc), fh=5.0)), 4, 1)
         np.testing.assert_allclose(float(g[k]), float(r.gamma_opt), rtol=1e-10)
         np.testing.assert_allclose(np.asarray(Dk[k]), np.asarray(r.controller[3]), rtol=1e-6, atol=1e-9)
     assert abs(float(g[1]) / gam_slycot - 1) < 1e-4

@@ -220,3 +220,16 @@ def test_identify_com_recovers_parameters_within_three_sigma(p):
     # ... and asking poses for all three is refused, naming the combination
     with pytest.raises(ValueError, match="cannot separate"):
         model.identify_com(guess, obs_q, fit=("lc1", "alpha1", "lc2"), sigma_q2=sigma_q2)
+
+
+def test_robot_lqr_refuses_a_balance_pose_outside_the_cylinder_range():
+    import dataclasses
+    import math
+
+    from jaxacrobot import model
+
+    p = model.robot()
+    narrow = dataclasses.replace(p, actuator=dataclasses.replace(p.actuator, q2_min=0.6, q2_max=1.2))
+    with pytest.raises(ValueError, match=r"^q1: .*outside the cylinder's working range"):
+        model.robot_lqr(narrow, math.radians(45.0), "ideal")
+    model.robot_lqr(p, math.radians(45.0), "ideal")  # q2 = 23.3 deg is inside [-11.5, 68.8] deg

@@ -29,14 +29,15 @@ dt = 0.001
 """
 
 
-@pytest.mark.parametrize("fidelity,states", [("ideal", 4), ("lag", 5), ("pneumatic", 4)])
+@pytest.mark.parametrize("fidelity,states", [("ideal", 4), ("lag", 5), ("pneumatic", 4), ("pneumatic", 5)])
 def test_robot_roa_and_response_per_fidelity(tmp_path, fidelity, states):
     cfg = tmp_path / "r.toml"
     cfg.write_text(_BASE.replace("FID", fidelity).replace("STATES", str(states)))
     out = tmp_path / "roa"
     assert main(["roa", str(cfg), "--out", str(out)]) == 0
     doc = json.loads((out / "roa.json").read_text())
-    assert doc["plant"] == {"fidelity": fidelity, "states": {"ideal": 4, "lag": 5, "pneumatic": 6}[fidelity]}
+    assert doc["plant"] == {"fidelity": fidelity, "states": {"ideal": 4, "lag": 5, "pneumatic": 6}[fidelity],
+                            "mass_scale": 1.0, "inertia_scale": 1.0}
     conv = np.array(doc["converged"])
     assert conv.shape == (5, 5) and conv[2, 2] == 1  # the set point itself balances
     np.testing.assert_allclose(doc["set_point_deg"][0], 45.0)
@@ -53,7 +54,7 @@ def test_robot_roa_and_response_per_fidelity(tmp_path, fidelity, states):
     [
         (lambda s: s.replace("[setpoint]\nq1_deg = 45.0\n", ""), "setpoint.q1_deg"),
         (lambda s: s.replace('fidelity = "FID"', 'fidelity = "hydraulic"'), "plant.fidelity"),
-        (lambda s: s.replace("FID", "pneumatic").replace("STATES", "5"), "controller.states"),
+        (lambda s: s.replace("FID", "ideal").replace("STATES", "5"), "controller.states"),
         (lambda s: s.replace("STATES", "7"), "controller.states"),
         (lambda s: s.replace('preset = "robot"', 'preset = "wheeled"\nr = 0.6'), "setpoint.q1_deg"),
     ],
@@ -78,3 +79,39 @@ def test_info_robot_json(capsys):
         assert len(row["K_5state"]) == 5 and len(row["K_4state"]) == 4
         np.testing.assert_allclose(row["K_5state"], paper[row["q1_deg"]], atol=0.35)
         assert row["poles_5state_max_real"] < 0 and row["poles_4state_max_real"] < 0
+
+
+def test_5state_lqr_on_the_pneumatic_plant_measures_torque_from_pressures():
+    """The 5-state law on the pneumatic plant, fed tau2 = J(q2) F(P1, P2), gives the same
+    command as on the lag plant at the matching state (same mechanics, same joint torque)."""
+    import jax.numpy as jnp
+
+    from jaxacrobot import model
+    from jaxacrobot.control.controllers import Measured
+    from jaxacrobot.model.equilibria import equilibrium
+    from jaxacrobot.model.robot import joint_torque, plant_state, torque_measurement
+    from jaxacrobot.roa.experiment import build_controller
+
+    p = model.robot()
+    cfg = parse_roa_config({"model": {"preset": "robot"}, "setpoint": {"q1_deg": 45.0},
+                            "plant": {"fidelity": "pneumatic"}, "controller": {"kind": "robot_lqr", "states": 5}})
+    c = build_controller(cfg, p)
+    assert isinstance(c, Measured) and c.x_eq.shape == (4,)
+    lag = build_controller(parse_roa_config({**{"model": {"preset": "robot"}, "setpoint": {"q1_deg": 45.0},
+                                                "plant": {"fidelity": "lag"},
+                                                "controller": {"kind": "robot_lqr", "states": 5}}}), p)
+    x4, tau = equilibrium(p, np.radians(45.0))
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        dx = jnp.asarray(rng.normal(0, 0.1, 4))
+        t = float(tau) + rng.normal(0, 0.5)
+        xp = plant_state(p, "pneumatic", x4 + dx, t)
+        xl = plant_state(p, "lag", x4 + dx, t)
+        y = torque_measurement(p, xp)
+        np.testing.assert_allclose(float(y[4]), float(joint_torque(p, "pneumatic", xp, 0.0)), rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(y), np.asarray(xl), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(float(c.output(jnp.zeros(0), xp)), float(lag.output(jnp.zeros(0), xl)),
+                                   rtol=1e-9)
+    # batched (structure-of-arrays) states, as sweeps pass them
+    xb = jnp.stack([plant_state(p, "pneumatic", x4, tau)] * 3, axis=1)
+    assert c.output(jnp.zeros((0, 3)), xb).shape == (3,)

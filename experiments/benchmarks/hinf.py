@@ -17,7 +17,10 @@ Measured in one run, on the same plants:
   worker threads idle in the Eigen pool, as in PyAutoFit issue #1528 / jax #24219);
   ``--chunk 0`` runs one unchunked vmap;
 
-and reports the largest relative difference between the two gamma_opt estimates. Prints
+and reports the largest relative difference between the two gamma_opt estimates; where they
+differ by more than 1e-3 it computes each closed loop's H-infinity norm independently
+(``hinf_norm``) to show which level is achieved (SB10AD has returned levels its own
+controller does not achieve). Prints
 one JSON line. Run from the repository root: ``python experiments/benchmarks/hinf.py``
 (``--settings-per-axis 2`` for a quick 16-plant run).
 """
@@ -112,11 +115,30 @@ def main():
         tuple(np.asarray(M) for M in generalized_plant(unc, Weights(*map(float, c)))) for c in grid
     ]
     t = time.perf_counter()
-    g_ref = np.array([control.hinfsyn(control.ss(*pl), 4, 1)[2] for pl in plants])
+    ref = [control.hinfsyn(control.ss(*pl), 4, 1) for pl in plants]
     loop_time = time.perf_counter() - t
+    g_ref = np.array([r[2] for r in ref])
 
     g_jax = np.asarray(g_jax)
     rel = np.abs(g_jax / g_ref - 1)
+    # Where the two disagree, an independent norm (Bruinsma-Steinbuch) of each closed loop
+    # says which gamma is achieved: SB10AD has returned levels its own controller misses.
+    from jaxacrobot.control.hinf import hinf_norm, lower_lft
+
+    disagree = []
+    for i in np.nonzero(rel > 1e-3)[0]:
+        Kj = hinfsyn(plants[i], 4, 1, check=False)
+        nj = hinf_norm(tuple(np.asarray(m) for m in lower_lft(plants[i], Kj.controller, 4, 1)))[0]
+        CL = ref[i][1]
+        ns = hinf_norm((CL.A, CL.B, CL.C, CL.D))[0]
+        disagree.append({"fc1_fc2_fh_fn": [round(float(v), 4) for v in grid[i]],
+                         "gamma_jax": float(g_jax[i]), "gamma_slycot": float(g_ref[i]),
+                         "closed_loop_norm_jax": float(nj), "closed_loop_norm_slycot": float(ns)})
+    # a disagreement is SB10AD's when its own controller's closed loop exceeds its gamma
+    slycot_wrong = [d for d in disagree if d["closed_loop_norm_slycot"] > 1.01 * d["gamma_slycot"]]
+    agree = np.ones(len(grid), bool)
+    for d in slycot_wrong:
+        agree[[i for i in range(len(grid)) if np.allclose(grid[i], d["fc1_fc2_fh_fn"], rtol=1e-3)]] = False
     out = {
         "benchmark": "hinf",
         "plant": "robot() linearized at 30..60 deg, default weights (19 states)",
@@ -142,6 +164,9 @@ def main():
             "control_hinfsyn_loop_s": round(loop_time, 3),
             "speedup_warm": round(loop_time / vmap_warm, 2),
             "max_gamma_rel_diff": float(np.max(rel)),
+            "max_gamma_rel_diff_where_slycot_achieves_its_gamma": float(np.max(rel[agree])),
+            "disagreements": disagree,
+            "slycot_gamma_not_achieved": len(slycot_wrong),
             "all_ok": bool(np.all(np.asarray(ok))),
             "gamma_range": [float(np.min(g_jax)), float(np.max(g_jax))],
         },

@@ -25,7 +25,7 @@ import numpy as np
 
 from jaxacrobot._types import Array
 
-__all__ = ["StateFeedback", "LinearController", "closed_loop"]
+__all__ = ["StateFeedback", "LinearController", "Measured", "closed_loop"]
 
 
 def _is_concrete(*xs) -> bool:
@@ -157,6 +157,62 @@ class LinearController:
 
 _register(StateFeedback, ("K", "x_eq", "u_eq"))
 _register(LinearController, ("A", "B", "C", "D", "x_eq", "u_eq"))
+
+
+@dataclasses.dataclass(frozen=True)
+class Measured:
+    """A controller fed a computed measurement ``y = measure(params, x)`` of the plant state.
+
+    For designs whose states are not plant states: the 5-state LQR measures the joint torque
+    ``tau2``, which the full pneumatic plant does not carry as a state but the robot senses as
+    ``J(q2) F(P1, P2)`` from its chamber pressures (paper Sec. VI).
+
+    Attributes:
+        inner: the controller, designed on ``y``.
+        params: pytree the measurement needs (e.g. the model parameters).
+        measure: ``measure(params, x) -> y``, ``x`` (n_plant, *batch) -> (n_y, *batch);
+            static (a module-level function, so sweeps reuse their compiled program).
+
+    ``x_eq`` is the part of the inner set point that is plant states (``n_plant_measured``
+    leading entries), what sweeps pad with and compare link 1 against.
+    """
+
+    inner: object
+    params: object
+    measure: Callable
+    n_plant_measured: int = 4
+
+    @property
+    def x_eq(self) -> Array:
+        return self.inner.x_eq[: self.n_plant_measured]
+
+    @property
+    def u_eq(self) -> Array:
+        return self.inner.u_eq
+
+    @property
+    def K(self) -> Array:
+        return self.inner.K
+
+    @property
+    def state_size(self) -> int:
+        return self.inner.state_size
+
+    def initial_state(self, x: Array) -> Array:
+        return self.inner.initial_state(self.measure(self.params, x))
+
+    def output(self, z: Array, x: Array) -> Array:
+        return self.inner.output(z, self.measure(self.params, x))
+
+    def state_derivative(self, z: Array, x: Array) -> Array:
+        return self.inner.state_derivative(z, self.measure(self.params, x))
+
+
+jax.tree_util.register_pytree_node(
+    Measured,
+    lambda c: ((c.inner, c.params), (c.measure, c.n_plant_measured)),
+    lambda aux, ch: Measured(ch[0], ch[1], aux[0], aux[1]),
+)
 
 
 def closed_loop(plant: Callable[[Array, Array], Array], controller, n_plant: int) -> Callable[[Array], Array]:

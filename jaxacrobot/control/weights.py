@@ -168,7 +168,7 @@ class Weights:
 
     fc1: Scalar = 1.0
     fc2: Scalar = 1.0
-    fh: Scalar = 5.0
+    fh: Scalar = 2.0
     fn: Scalar = 10.0
     g1: Scalar = 1.0
     g2: Scalar = 1.0

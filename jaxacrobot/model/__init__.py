@@ -46,6 +46,7 @@ from jaxacrobot.model.robot import ROBOT_R4 as ROBOT_R4
 from jaxacrobot.model.robot import RobotLQR as RobotLQR
 from jaxacrobot.model.robot import scheduled_gain as scheduled_gain
 from jaxacrobot.model.robot import state_size as state_size
+from jaxacrobot.model.robot import torque_measurement as torque_measurement
 from jaxacrobot.model.identify import COMFit as COMFit
 from jaxacrobot.model.identify import identify_com as identify_com
 from jaxacrobot.model.identify import PoseObservations as PoseObservations

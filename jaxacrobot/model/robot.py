@@ -171,6 +171,17 @@ def joint_torque(p: AcrobotParams, fidelity: str, x: Array, tau_cmd: Scalar) -> 
     return pn.moment_arm(act, x[1]) * pn.piston_force(act, x[4], x[5])
 
 
+def torque_measurement(p: AcrobotParams, x: Array) -> Array:
+    """``[q1, q2, q1dot, q2dot, tau2]`` of a pneumatic plant state, ``tau2 = J(q2) F(P1, P2)``.
+
+    What the 5-state LQR measures on the full pneumatic plant (the robot senses both chamber
+    pressures, Sec. VI). ``x`` is (6, *batch); returns (5, *batch).
+    """
+    act = _actuator(p, "pneumatic")
+    tau2 = pn.moment_arm(act, x[1]) * pn.piston_force(act, x[4], x[5])
+    return jnp.concatenate([x[:4], tau2[None]], axis=0)
+
+
 def plant_state(
     p: AcrobotParams, fidelity: str, x: ArrayLike, tau: Scalar = 0.0, p_mean: Scalar | None = None
 ) -> Array:
@@ -334,6 +345,18 @@ def _weights(fidelity: str, Q, R):
     return Q, R
 
 
+def _check_set_point_in_range(p: AcrobotParams, q1, x4) -> None:
+    """Outside jit: the balance pose's q2 must lie in the cylinder's working range."""
+    if p.actuator is None or isinstance(x4, jax.core.Tracer) or isinstance(q1, jax.core.Tracer):
+        return
+    q2 = float(x4[1])
+    lo, hi = (float(v) for v in p.actuator.q2_range)
+    if not lo <= q2 <= hi:
+        raise ValueError(
+            f"q1: the balance pose at q1 = {math.degrees(float(q1)):.4g} deg has q2 = {math.degrees(q2):.4g} deg, "
+            f"outside the cylinder's working range [{math.degrees(lo):.4g}, {math.degrees(hi):.4g}] deg")
+
+
 def robot_lqr(
     p: AcrobotParams,
     q1: Scalar,
@@ -365,6 +388,7 @@ def robot_lqr(
     if fidelity not in ("lag", "ideal"):
         raise ValueError(f"robot_lqr: fidelity must be 'lag' or 'ideal', got {fidelity!r}")
     x4, tau_eq = equilibrium(p, q1)
+    _check_set_point_in_range(p, q1, x4)
     f, _ = plant_vector_field(p, fidelity)
     x_eq = plant_state(p, fidelity, x4, tau_eq)
     u = jnp.reshape(tau_eq, (1,))

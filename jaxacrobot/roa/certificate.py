@@ -77,6 +77,7 @@ def certify(
     directions: int = 2048,
     shells: tuple[float, ...] = (1.0, 0.7, 0.4, 0.15, 0.02),
     seed: int = 0,
+    xi_eq=None,
 ) -> Certificate | None:
     """Find a verified sublevel set of the closed loop's quadratic Lyapunov function.
 
@@ -90,6 +91,8 @@ def certify(
         directions: random directions per shell.
         shells: relative levels ``V / c`` checked.
         seed: seed of the sample directions.
+        xi_eq: the closed-loop equilibrium ``[x, z]`` to certify; default ``[x_eq, 0]``
+            (e.g. the rest point of a loop with a model error instead).
 
     Returns:
         The certificate, or None when the equilibrium is not exponentially
@@ -98,7 +101,9 @@ def certify(
     """
     x_eq = jnp.asarray(x_eq)
     n_plant = x_eq.shape[0]
-    xi_eq = jnp.concatenate([x_eq, jnp.zeros(controller.state_size, dtype=x_eq.dtype)])
+    if xi_eq is None:
+        xi_eq = jnp.concatenate([x_eq, jnp.zeros(controller.state_size, dtype=x_eq.dtype)])
+    xi_eq = jnp.asarray(xi_eq)
     f_eq, A = _linearize_closed_loop(plant, n_plant, params, controller, xi_eq)
     if not bool(jnp.all(jnp.abs(f_eq) < 1e-8 * (1 + jnp.max(jnp.abs(A))))):
         return None  # not an equilibrium of the closed loop

@@ -40,7 +40,12 @@ def plot_map(doc: dict, path=None, ax=None):
     ax.set_ylim(q2s + d2[0] - 10, q2s + d2[-1] + 10)
     ax.set_xlabel("q1 (deg)")
     ax.set_ylabel("q2 (deg)")
-    K = "  ".join(f"{k:.4g}" for k in doc["controller"]["K"])
+    c = doc["controller"]
+    if "K" in c:
+        law = "K = [" + "  ".join(f"{k:.4g}" for k in c["K"]) + "]"
+    else:
+        law = f"{c.get('order', '?')}-state linear controller" + (
+            f", gamma = {c['gamma']:.4g}" if "gamma" in c else "")
     r = doc["model"].get("r", 0.0)
     if doc["model"].get("preset") == "robot":
         fid = doc.get("plant", {}).get("fidelity", "ideal")
@@ -49,7 +54,9 @@ def plot_map(doc: dict, path=None, ax=None):
         where = "Spong's Acrobot"
     else:
         where = f"wheeled Acrobot, r = {r:g} m"
-    ax.set_title(f"Region of attraction, {where}\nK = [{K}]", fontsize=9)
+    if doc.get("plant", {}).get("mass_scale", 1.0) != 1.0 or doc.get("plant", {}).get("inertia_scale", 1.0) != 1.0:
+        where += f" (mass x{doc['plant']['mass_scale']:g}, inertia x{doc['plant']['inertia_scale']:g})"
+    ax.set_title(f"Region of attraction, {where}\n{law}", fontsize=9)
     ax.legend(loc="upper right", fontsize=7, framealpha=0.9)
     ax.set_aspect("equal")
     ax.grid(True, lw=0.3, alpha=0.5)

@@ -11,7 +11,7 @@ import numpy as np
 from jaxacrobot.config import RoaConfig
 from jaxacrobot.control.controllers import closed_loop
 from jaxacrobot.model.robot import joint_torque
-from jaxacrobot.roa.experiment import build_controller, plant_and_set_point
+from jaxacrobot.roa.experiment import build_controller, describe_controller, plant_and_set_point
 from jaxacrobot.sim.integrate import rollout
 
 __all__ = ["push_response", "plot_response"]
@@ -39,12 +39,13 @@ def push_response(cfg: RoaConfig, *, push_q1dot: float = 0.5, duration_s: float 
     steps = int(round(duration_s / dt))
     x0 = jnp.asarray(x_eq).at[2].add(push_q1dot)
     xi0 = jnp.concatenate([x0, controller.initial_state(x0)])
-    F = closed_loop(lambda x, u: plant(p, x, u), controller, n)
+    p_sim = cfg.plant.perturb(p)
+    F = closed_loop(lambda x, u: plant(p_sim, x, u), controller, n)
     xs = jax.jit(lambda xi: rollout(lambda s, _: F(s), xi, jnp.zeros((steps, 0)), dt))(xi0)
     every = max(1, int(round(0.005 / dt)))  # 200 samples/s is plenty for a figure
     xs = xs[::every]
     tau_cmd = jax.vmap(lambda xi: controller.output(xi[n:], xi[:n]))(xs)
-    tau2 = jax.vmap(lambda xi, u: joint_torque(p, cfg.plant.fidelity, xi[:n], u))(xs, tau_cmd)
+    tau2 = jax.vmap(lambda xi, u: joint_torque(p_sim, cfg.plant.fidelity, xi[:n], u))(xs, tau_cmd)
     xs = np.asarray(xs)
     return {
         "name": cfg.name,
@@ -57,7 +58,7 @@ def push_response(cfg: RoaConfig, *, push_q1dot: float = 0.5, duration_s: float 
         "tau_cmd_Nm": np.asarray(tau_cmd).tolist(),
         "set_point_deg": [math.degrees(x_eq[0]), math.degrees(x_eq[1])],
         "fidelity": cfg.plant.fidelity,
-        "controller": {"K": np.asarray(controller.K).ravel().tolist()},
+        "controller": describe_controller(cfg, controller, x_eq),
         "stays_up": bool(np.all(np.isfinite(xs)) and abs(math.degrees(xs[-1, 0] - x_eq[0])) <= 5.0),
     }
 

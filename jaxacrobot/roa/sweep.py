@@ -203,6 +203,7 @@ def sweep(
     slots: int | None = None,
     chunk: int = 50,
     progress: Callable[[int, int], None] | None = None,
+    q1_star: float | None = None,
 ) -> SweepResult:
     """Classify a batch of initial conditions by the paper's criteria.
 
@@ -224,6 +225,9 @@ def sweep(
             of the horizon's step count not above it is used).
         progress: optional ``progress(done, total)`` called from the host as
             initial conditions are decided.
+        q1_star: the link-1 angle the criteria measure against (rad); default the
+            controller's set point ``x_eq[0]`` (e.g. the closed loop's rest point instead,
+            under a model error).
 
     Returns:
         A :class:`SweepResult`.
@@ -264,7 +268,8 @@ def sweep(
 
     fn = _compiled(plant, n_plant, steps, int(chunk), slots, n_dev, progress is not None)
     args = (params, controller, _shard(x_all, n_dev), jnp.asarray(xi_eq), jnp.asarray(P),
-            jnp.asarray(level), jnp.asarray(float(controller.x_eq[0])), jnp.asarray(dt),
+            jnp.asarray(level), jnp.asarray(float(controller.x_eq[0] if q1_star is None else q1_star)),
+            jnp.asarray(dt),
             jnp.asarray(math.radians(criteria.tolerance_deg)), jnp.asarray(math.radians(criteria.limit_deg)))
     global _progress_sink
     if progress is not None:

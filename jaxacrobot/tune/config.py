@@ -102,6 +102,7 @@ from jaxacrobot.config import (
     _parse_grid,
     _parse_model,
     _positive,
+    parse_uncertainty_range,
     _table,
     _toml_value,
     read_toml,
@@ -244,13 +245,7 @@ def _parse_hinf_design(t: dict, model: ModelConfig) -> DesignConfig:
         if raw.index(n) != i:
             raise ConfigError(f"design.tune[{i}]: {n!r} given twice")
     kw["tune"] = tuple(n for n in _CUTOFFS if n in raw)
-    if "q1_range_deg" in t:
-        lo, hi = _numbers("design.q1_range_deg", t["q1_range_deg"], 2)
-        if not 0.0 < lo < hi < 90.0:
-            raise ConfigError(f"design.q1_range_deg: expected 0 < low < high < 90, got {[lo, hi]}")
-        kw["q1_range_deg"] = (lo, hi)
-    if "points" in t:
-        kw["points"] = _int("design.points", t["points"], 2)
+    kw.update(parse_uncertainty_range("design", t))
     if "margin" in t:
         kw["margin"] = _positive("design.margin", t["margin"])
     if "gamma_range" in t:
@@ -464,6 +459,8 @@ def parse_tune_config(doc: dict) -> TuneConfig:
     model = _parse_model(_table("model", doc["model"]))
     design = _parse_design(_table("design", doc["design"]), model)
     criteria = _parse_criteria(_table("criteria", doc.get("criteria", {})))
+    if criteria.reference != "set_point":
+        raise ConfigError("criteria.reference: tuning counts against the set point (\"set_point\")")
     opt, penalty = _parse_optimizer(_table("optimizer", doc.get("optimizer", {})))
     rs = _table("random_search", doc.get("random_search", {}))
     _check_keys("random_search", rs, ["seed"])

@@ -1,0 +1,241 @@
+"""H-infinity design from configs, ``jaxacrobot synth`` and model-error plants.
+
+References: SLICOT SB10AD (``control.hinfsyn``) for gamma_opt; the linearized closed loop's
+eigenvalues for the stability claims of docs/hinf.md; the LQR path for the config plumbing.
+"""
+
+import dataclasses
+import json
+import math
+
+import control
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxacrobot import model
+from jaxacrobot.cli import main
+from jaxacrobot.config import ConfigError, HinfSpec, PlantConfig, parse_roa_config, to_toml
+from jaxacrobot.control.controllers import LinearController, closed_loop
+from jaxacrobot.control.hinf import hinf_norm, lower_lft
+from jaxacrobot.model.equilibria import equilibrium
+from jaxacrobot.model.mechanics import dynamics
+from jaxacrobot.model.robot import lag_dynamics, plant_state
+from jaxacrobot.roa.experiment import build_controller, run_roa
+from jaxacrobot.synth import design_hinf, hinf_controller, parse_synth_config
+
+TINY = {
+    "name": "tiny",
+    "model": {"preset": "robot"},
+    "controller": {"kind": "hinf"},
+    "evaluate": {"set_points_deg": [45.0], "fidelities": ["lag"], "reduced_order": 8, "compare_lqr": [4],
+                 "model_errors": [[1.2, 1.2]], "response_s": 0.5},
+    "grid": {"q1_deg": [-20, 20, 20], "q2_deg": [0, 0, 10]},
+    "criteria": {"horizon_s": 1.0},
+}
+
+
+def _toml(doc: dict) -> str:
+    lines = []
+    for k, v in doc.items():
+        if not isinstance(v, dict):
+            lines.append(f"{k} = {json.dumps(v)}")
+    for k, v in doc.items():
+        if isinstance(v, dict):
+            lines.append(f"[{k}]")
+            lines += [f"{kk} = {json.dumps(vv)}" for kk, vv in v.items()]
+    return "\n".join(lines) + "\n"
+
+
+@pytest.fixture(scope="module")
+def p():
+    return model.robot()
+
+
+@pytest.fixture(scope="module")
+def design(p):
+    return design_hinf(p, HinfSpec(order=8))
+
+
+def _max_re(p, f, fidelity, K, q1_deg):
+    x4, tau = equilibrium(p, math.radians(q1_deg))
+    x_eq = plant_state(p, fidelity, x4, tau)
+    c = LinearController(*K, x4, tau)
+    F = closed_loop(lambda x, u: f(p, x, u), c, x_eq.shape[0])
+    xi = jnp.concatenate([x_eq, jnp.zeros(c.state_size)])
+    assert float(jnp.max(jnp.abs(F(xi)))) < 1e-9  # the set point is an equilibrium of the loop
+    return float(np.max(np.linalg.eigvals(np.asarray(jax.jacfwd(F)(xi))).real))
+
+
+def test_design_matches_slicot_and_is_19_states(design):
+    assert design.full[0].shape == (19, 19) and design.full[1].shape == (19, 4)
+    assert design.reduced[0].shape == (8, 8)
+    _, _, gam, _ = control.hinfsyn(control.ss(*design.plant), 4, 1)
+    assert abs(design.gamma_opt / gam - 1) < 1e-4
+    assert design.gamma == pytest.approx(1.01 * design.gamma_opt, rel=1e-12)
+    # independent norm of the closed loop with the full controller
+    norm, _ = hinf_norm(tuple(np.asarray(m) for m in lower_lft(design.plant, design.full, 4, 1)))
+    assert norm <= design.gamma * (1 + 1e-6)
+    # the reduction's bound holds on the controller itself (dense frequency sweep)
+    w = np.logspace(-3, 4, 600)
+    Kf = control.ss(*design.full)
+    Kr = control.ss(*design.reduced)
+    err = np.max(np.abs(Kf(1j * w) - Kr(1j * w)))
+    assert err <= design.bound * (1 + 1e-9)
+
+
+def test_design_stabilizes_lag_plant_over_the_range(p, design):
+    """docs/hinf.md: the default weights (fh = 2 Hz) give a loop stable with the 10 Hz force
+    loop at every set point of the range; fh = 5 Hz does not (the reason for the default)."""
+    for q in (30.0, 45.0, 60.0):
+        for K in (design.full, design.reduced):
+            assert _max_re(p, dynamics, "ideal", K, q) < -0.5
+            assert _max_re(p, lag_dynamics, "lag", K, q) < -0.5
+    fast = design_hinf(p, HinfSpec(fh=5.0))
+    assert _max_re(p, lag_dynamics, "lag", fast.full, 45.0) > 0
+
+
+def test_design_is_memoized(p, design):
+    assert design_hinf(p, HinfSpec(order=8)) is design
+    assert design_hinf(p, HinfSpec()).full is design.full  # the reduction reuses the synthesis
+
+
+def test_hinf_config_builds_a_linear_controller(p, design):
+    cfg = parse_roa_config({"model": {"preset": "robot"}, "setpoint": {"q1_deg": 30.0},
+                            "plant": {"fidelity": "lag"}, "controller": {"kind": "hinf", "order": 8}})
+    c = build_controller(cfg, p)
+    assert isinstance(c, LinearController) and c.state_size == 8
+    x4, tau = equilibrium(p, math.radians(30.0))
+    np.testing.assert_allclose(np.asarray(c.x_eq), np.asarray(x4), atol=1e-14)
+    assert float(c.u_eq) == pytest.approx(float(tau), abs=1e-12)
+    c2 = hinf_controller(design, p, 30.0)
+    np.testing.assert_array_equal(np.asarray(c2.A), np.asarray(c.A))
+    # the resolved config round-trips through TOML
+    import tomllib
+
+    assert parse_roa_config(tomllib.loads(to_toml(cfg))) == cfg
+
+
+@pytest.mark.parametrize("patch, key", [
+    ({"controller": {"kind": "hinf", "fh": -1.0}}, "controller.fh"),
+    ({"controller": {"kind": "hinf", "order": 19}}, "controller.order"),
+    ({"controller": {"kind": "hinf", "q1_range_deg": [60, 30]}}, "controller.q1_range_deg"),
+    ({"controller": {"kind": "hinf", "points": 1}}, "controller.points"),
+    ({"controller": {"kind": "hinf", "gain": 1.0}}, "controller.gain"),
+    ({"plant": {"fidelity": "lag", "mass_scale": 0.0}}, "plant.mass_scale"),
+    ({"model": {"preset": "spong"}, "setpoint": {}}, "controller.kind"),
+])
+def test_hinf_config_errors_name_the_key(patch, key):
+    doc = {"model": {"preset": "robot"}, "setpoint": {"q1_deg": 45.0}, "controller": {"kind": "hinf"}}
+    doc.update(patch)
+    with pytest.raises(ConfigError, match=f"^{key}"):
+        parse_roa_config(doc)
+
+
+def test_model_error_scales_the_simulated_plant(p):
+    q = PlantConfig("lag", 1.2, 0.8).perturb(p)
+    assert (q.m1, q.m2, q.I1, q.I2) == pytest.approx((1.2 * p.m1, 1.2 * p.m2, 0.8 * p.I1, 0.8 * p.I2))
+    assert (q.l1, q.lc2, q.r) == (p.l1, p.lc2, p.r)
+    assert PlantConfig("lag").perturb(p) is p
+    base = {"model": {"preset": "robot"}, "setpoint": {"q1_deg": 45.0}, "controller": {"kind": "robot_lqr"},
+            "grid": {"q1_deg": [0, 0, 10], "q2_deg": [-40, 40, 40]}, "criteria": {"horizon_s": 0.5}}
+    nominal = run_roa(parse_roa_config(base))
+    heavy = run_roa(parse_roa_config({**base, "plant": {"mass_scale": 1.5, "inertia_scale": 1.5}}))
+    assert heavy["plant"]["mass_scale"] == 1.5
+    assert heavy["controller"]["K"] == nominal["controller"]["K"]  # designed on the model
+    assert heavy["certificate"] is None  # the set point is no equilibrium of the wrong plant
+    assert nominal["certificate"] is not None
+    assert nominal["closed_loop_equilibrium"]["q1_offset_deg"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_rest_reference_counts_where_the_loop_balances():
+    """+20 % mass: the 4-state LQR at 45 deg rests 5.2 deg below the set point (no integral
+    action), outside the 5 deg tolerance, so the paper's criterion counts nothing; measured
+    against the rest point the same runs converge."""
+    doc = {"model": {"preset": "robot"}, "setpoint": {"q1_deg": 45.0},
+           "plant": {"fidelity": "lag", "mass_scale": 1.2, "inertia_scale": 1.2},
+           "controller": {"kind": "robot_lqr"}, "grid": {"q1_deg": [-10, 10, 10], "q2_deg": [0, 0, 10]},
+           "criteria": {"horizon_s": 8.0}}
+    at_set_point = run_roa(parse_roa_config(doc))
+    at_rest = run_roa(parse_roa_config({**doc, "criteria": {"horizon_s": 8.0, "reference": "rest"}}))
+    eq = at_set_point["closed_loop_equilibrium"]
+    assert eq["found"] and eq["max_real_eig"] < 0 and -5.5 < eq["q1_offset_deg"] < -5.0
+    assert at_set_point["count"] == 0 and at_set_point["criteria"]["reference_used"] == "set_point"
+    assert at_rest["count"] == 3 and at_rest["criteria"]["reference_used"] == "rest"
+    assert at_rest["certificate"] is not None  # certified at the rest point
+    with pytest.raises(ConfigError, match="^criteria.reference"):
+        parse_roa_config({**doc, "criteria": {"reference": "origin"}})
+
+
+def test_synth_config_errors():
+    with pytest.raises(ConfigError, match="^evaluate.fidelities"):
+        parse_synth_config({**TINY, "evaluate": {"fidelities": ["hydraulic"]}})
+    with pytest.raises(ConfigError, match="^evaluate.model_errors"):
+        parse_synth_config({**TINY, "evaluate": {"model_errors": [[1.2]]}})
+    with pytest.raises(ConfigError, match="^setpoint"):
+        parse_synth_config({**TINY, "setpoint": {"q1_deg": 45.0}})
+    with pytest.raises(ConfigError, match="^controller.kind"):
+        parse_synth_config({**TINY, "controller": {"kind": "robot_lqr"}})
+    with pytest.raises(ConfigError, match="^controller.order"):
+        parse_synth_config({**TINY, "controller": {"kind": "hinf", "order": 8}})
+    with pytest.raises(ConfigError, match="^evaluate.speed"):
+        parse_synth_config({**TINY, "evaluate": {"speed": 1}})
+
+
+def test_synth_cli_writes_controller_maps_and_plots(tmp_path, design, capsys):
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(_toml(TINY))
+    out = tmp_path / "out"
+    assert main(["synth", str(cfg), "--out", str(out)]) == 0
+    doc = json.loads((out / "controller.json").read_text())
+    assert doc["format"] == "jaxacrobot.hinf_controller" and doc["version"] == 1
+    np.testing.assert_allclose(np.array(doc["controller"]["Ak"]), design.full[0], rtol=1e-12, atol=1e-12)
+    assert doc["reduced"]["order"] == 8 and doc["gamma"] == pytest.approx(design.gamma, rel=1e-12)
+    assert doc["weights"]["fh"] == 2.0 and len(doc["generalized_plant"]["A"]) == 19
+    assert doc["set_points"][0]["q1_deg"] == 45.0
+    summary = json.loads((out / "summary.json").read_text())
+    cases = {r["case"] for r in summary["maps"]}
+    errs = {"q45_lag_hinf_m1.2_i1.2", "q45_lag_hinf_r8_m1.2_i1.2", "q45_lag_lqr4_m1.2_i1.2"}
+    assert cases == {"q45_lag_hinf", "q45_lag_hinf_r8", "q45_lag_lqr4"} | errs | {c + "_rest" for c in errs}
+    for r in summary["maps"]:
+        m = json.loads((out / "maps" / r["case"] / "roa.json").read_text())
+        assert m["count"] == r["count"] and m["total"] == 3
+    for f in ("bode_weights.png", "bode_closed_loop.png", "counts.png", "responses.png", "summary.md"):
+        assert (out / f).stat().st_size > 0
+    assert "synth tiny: gamma" in capsys.readouterr().out
+
+
+def test_synth_cli_bad_config_exits_2_and_writes_nothing(tmp_path, capsys):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(_toml({**TINY, "evaluate": {"set_points_deg": [95.0]}}))
+    out = tmp_path / "out"
+    assert main(["synth", str(cfg), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "evaluate.set_points_deg" in err[0]
+    assert not out.exists()
+
+
+def test_hinf_export_artifact(tmp_path, p):
+    """An H-infinity config exports a runtime artifact with the controller's matrices."""
+    from jaxacrobot.export import export_from_config
+
+    cfg = parse_roa_config({"model": {"preset": "robot"}, "setpoint": {"q1_deg": 45.0},
+                            "plant": {"fidelity": "pneumatic"}, "controller": {"kind": "hinf", "order": 8}})
+    doc = export_from_config(cfg, dt=0.001)
+    assert doc["controller"]["kind"] == "linear" and len(doc["controller"]["A"]) == 8
+    assert dataclasses.asdict(cfg.controller.hinf)["order"] == 8
+
+
+def test_shipped_configs_parse():
+    from pathlib import Path
+
+    from jaxacrobot.config import load_roa_config
+    from jaxacrobot.synth import load_synth_config
+
+    cfg = load_synth_config(Path(__file__).parents[1] / "experiments/configs/hinf_robot.toml")
+    assert cfg.base.controller.hinf.fh == 2.0 and cfg.evaluate.reduced_order == 8
+    assert cfg.evaluate.set_points_deg == (30.0, 45.0, 60.0)
+    for q in (30, 45, 60):
+        c = load_roa_config(Path(__file__).parents[1] / f"experiments/configs/robot_q{q}_lqr5_pneumatic.toml")
+        assert (c.controller.states, c.plant.fidelity) == (5, "pneumatic")
