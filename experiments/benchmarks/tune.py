@@ -23,7 +23,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-EXPERIMENTS = ("tune_lqr_spong", "tune_lqr_wheel", "codesign_wheel")
+EXPERIMENTS = ("tune_lqr_spong", "tune_lqr_wheel", "codesign_wheel", "tune_hinf_cutoffs")
 
 _CHILD = r"""
 import json, os, resource, statistics, sys, time
