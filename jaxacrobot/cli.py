@@ -364,25 +364,45 @@ def _cmd_reproduce(args) -> int:
 def _cmd_export(args) -> int:
     from pathlib import Path
 
-    from jaxacrobot.export import export_from_config
+    from jaxacrobot.export import export_from_config, export_from_result
     from jaxacrobot.runtime import write_artifact
 
     _setup_jax()
-    cfg = _load_config(args.config)
     if args.method not in ("zoh", "tustin"):
         raise UsageError(f"--method: expected zoh or tustin, got {args.method!r}")
     if not args.dt > 0:
         raise UsageError(f"--dt: must be > 0, got {args.dt}")
-    try:
-        doc = export_from_config(cfg, dt=args.dt, method=args.method)
-    except ValueError as err:
-        raise UsageError(str(err)) from None
+    if args.mode not in (None, "pneumatic", "torque"):
+        raise UsageError(f"--mode: expected pneumatic or torque, got {args.mode!r}")
+    src = Path(args.source)
+    if src.is_dir():  # a synth or tune output directory
+        src = next((src / n for n in ("controller.json", "result.json") if (src / n).is_file()), src / "result.json")
     out = Path(args.out)
     if out.is_dir():
         raise UsageError(f"--out: {out} is a directory; name the artifact file")
+    try:
+        if src.suffix == ".json":
+            try:
+                result = json.loads(src.read_text())
+            except OSError as err:
+                raise UsageError(f"{src}: cannot read ({err.strerror})") from None
+            except json.JSONDecodeError as err:
+                raise UsageError(f"{src}: invalid JSON ({err})") from None
+            doc = export_from_result(result, set_point_deg=args.set_point, reduced=args.reduced, mode=args.mode,
+                                     dt=args.dt, method=args.method)
+            label = result.get("name") or str(src)
+        else:
+            if args.set_point is not None or args.reduced or args.mode is not None:
+                raise UsageError("--set-point/--reduced/--mode: apply to synth or tune results (JSON), "
+                                 "a config states them itself")
+            cfg = _load_config(src)
+            doc = export_from_config(cfg, dt=args.dt, method=args.method)
+            label = cfg.name or str(src)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
     out.parent.mkdir(parents=True, exist_ok=True)
     digest = write_artifact(doc, out)
-    print(f"{cfg.name or args.config}: {doc['controller']['kind']} ({doc['actuator']['mode']}), "
+    print(f"{label}: {doc['controller']['kind']} ({doc['actuator']['mode']}), "
           f"dt {args.dt:g} s -> {out} (sha256 {digest[:12]})")
     return 0
 
@@ -469,9 +489,14 @@ def _build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--configs", default=None, help="folder of the paper configs (default: experiments/configs)")
     rep.set_defaults(func=_cmd_reproduce)
 
-    exp = sub.add_parser("export", help="runtime controller artifact (JSON) of a robot config")
-    exp.add_argument("config", help="experiment config (TOML) with the robot preset, as for roa")
+    exp = sub.add_parser("export", help="runtime controller artifact (JSON) of a robot config, synth or tune result")
+    exp.add_argument("source", help="a robot config (TOML, as for roa), a synth controller.json, a tune "
+                                    "result.json, or the output directory of either")
     exp.add_argument("--out", required=True, help="artifact file to write, e.g. controller.json")
+    exp.add_argument("--set-point", type=float, default=None,
+                     help="synth results: set point q1 in deg (default: the only one listed)")
+    exp.add_argument("--reduced", action="store_true", help="synth results: the reduced controller")
+    exp.add_argument("--mode", default=None, help="pneumatic|torque (default: pneumatic with an actuator)")
     exp.add_argument("--dt", type=float, default=0.001, help="controller period, s (default 0.001)")
     exp.add_argument("--method", default="zoh", help="discretization of a dynamic controller: zoh|tustin")
     exp.set_defaults(func=_cmd_export)

@@ -208,3 +208,83 @@ def export_from_config(cfg, *, dt: float = 1e-3, method: str = "zoh",
             "setpoint_q1_deg": cfg.setpoint.q1_deg, "fidelity": cfg.plant.fidelity}
     return export_artifact(p, controller, dt=dt, method=method, limits=limits, mode=mode,
                            model_info={k: v for k, v in info.items() if v is not None})
+
+
+def _params_from_document(model: dict, actuator: dict | None):
+    """AcrobotParams of a result document's ``model`` (and ``actuator``) group."""
+    from jaxacrobot.model.params import AcrobotParams
+    from jaxacrobot.model.pneumatic import PneumaticActuator
+    from jaxacrobot.model.robot import robot_actuator
+
+    if not isinstance(model, dict):
+        raise ValueError("model: the result has no model parameters")
+    fields = {k: v for k, v in model.items() if k != "preset"}
+    if actuator is not None:
+        act = PneumaticActuator(**actuator)
+    else:  # tune results carry the preset's actuator implicitly
+        act = robot_actuator() if model.get("preset") == "robot" else None
+    try:
+        return AcrobotParams(**fields, actuator=act)
+    except TypeError as err:
+        raise ValueError(f"model: not AcrobotParams fields ({err})") from None
+
+
+def export_from_result(doc: dict, *, set_point_deg: float | None = None, reduced: bool = False,
+                       mode: str | None = None, dt: float = 1e-3, method: str = "zoh",
+                       limits: dict[str, float] | None = None) -> dict[str, Any]:
+    """The artifact of a ``jaxacrobot synth`` ``controller.json`` or a ``jaxacrobot tune`` ``result.json``.
+
+    Args:
+        doc: the parsed document.
+        set_point_deg: synth results: the set point to place the controller at (deg); may be
+            omitted when the result lists one set point. Tune results carry their own.
+        reduced: synth results: export the balanced truncation instead of the full controller.
+        mode: ``"pneumatic"`` or ``"torque"``; default pneumatic when the model has an actuator.
+
+    Raises:
+        ValueError: an unknown document, a missing or out-of-range set point, or anything
+            :func:`export_artifact` rejects (the message names it).
+    """
+    from jaxacrobot.control.controllers import LinearController, StateFeedback
+    from jaxacrobot.model.equilibria import equilibrium
+
+    if not isinstance(doc, dict):
+        raise ValueError("source: expected a JSON object")
+    if doc.get("format") == "jaxacrobot.hinf_controller":
+        p = _params_from_document(doc.get("model"), doc.get("actuator"))
+        listed = [sp["q1_deg"] for sp in doc.get("set_points", [])]
+        if set_point_deg is None:
+            if len(listed) != 1:
+                raise ValueError(f"--set-point: the synth result lists set points {listed} deg; choose one")
+            set_point_deg = listed[0]
+        lo, hi = doc["uncertainty"]["q1_range_deg"]
+        if not lo <= set_point_deg <= hi:
+            raise ValueError(f"--set-point: {set_point_deg:g} deg is outside the design range [{lo:g}, {hi:g}] deg")
+        K = doc["reduced"] if reduced else doc["controller"]
+        if K is None:
+            raise ValueError("--reduced: the synth result has no reduced controller")
+        x4, tau = equilibrium(p, math.radians(set_point_deg))
+        controller = LinearController(np.array(K["Ak"]), np.array(K["Bk"]), np.array(K["Ck"]), np.array(K["Dk"]),
+                                      x4, tau)
+        info = {"source": "synth", "name": doc.get("name", ""), "setpoint_q1_deg": set_point_deg,
+                "order": int(K["order"]), "gamma": doc.get("gamma")}
+    elif isinstance(doc.get("controller"), dict) and "model" in doc and "count_after" in doc:
+        if reduced:
+            raise ValueError("--reduced: applies to synth results only")
+        p = _params_from_document(doc["model"], doc.get("actuator"))
+        c = doc["controller"]
+        x_eq, u_eq = np.array(c["x_eq"], dtype=float), float(c["u_eq"])
+        if c.get("kind") == "state_feedback":
+            controller = StateFeedback(np.array(c["K"], dtype=float), x_eq, u_eq)
+        elif c.get("kind") == "linear":
+            controller = LinearController(np.array(c["A"]), np.array(c["B"]), np.array(c["C"]), np.array(c["D"]),
+                                          x_eq, u_eq)
+        else:
+            raise ValueError(f"controller.kind: expected state_feedback or linear, got {c.get('kind')!r}")
+        info = {"source": "tune", "name": doc.get("name", "")}
+    else:
+        raise ValueError("source: not a jaxacrobot synth controller.json or tune result.json")
+    if mode is None:
+        mode = "pneumatic" if p.actuator is not None else "torque"
+    return export_artifact(p, controller, dt=dt, method=method, limits=limits, mode=mode,
+                           model_info={k: v for k, v in info.items() if v is not None})

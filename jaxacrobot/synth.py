@@ -302,6 +302,7 @@ def controller_document(design: HinfDesign, p, set_points_deg=()) -> dict:
             **{k: _mat(m) for k, m in zip("ABCD", design.plant)},
         },
         "model": p.to_dict(),
+        "actuator": None if p.actuator is None else p.actuator.to_dict(),
         "set_points": [],
     }
     if design.reduced is not None:
@@ -514,7 +515,8 @@ def run_synth(cfg: SynthConfig, *, log: Callable[[str], None] | None = None,
     log(f"synth: gamma_opt {design.gamma_opt:.6g}, gamma {design.gamma:.6g}, "
         f"{design.full[0].shape[0]} states" + (f", reduced to {ev.reduced_order} (bound "
                                                f"{reduced.bound:.3g})" if reduced else ""))
-    ctrl_doc = controller_document(full_doc_design, p, ev.set_points_deg)
+    ctrl_doc = {"name": base.name, **controller_document(full_doc_design, p, ev.set_points_deg)}
+    ctrl_doc["model"] = {"preset": base.model.preset, **ctrl_doc["model"]}
     files: dict[str, Any] = {
         "controller.json": (json.dumps(ctrl_doc, indent=1) + "\n").encode(),
         "bode_weights.png": lambda path: _bode_weights(design, path),

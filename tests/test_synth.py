@@ -204,6 +204,19 @@ def test_synth_cli_writes_controller_maps_and_plots(tmp_path, design, capsys):
     for f in ("bode_weights.png", "bode_closed_loop.png", "counts.png", "responses.png", "summary.md"):
         assert (out / f).stat().st_size > 0
     assert "synth tiny: gamma" in capsys.readouterr().out
+    # the synth result exports to a runtime artifact: the reduced controller at its set point
+    from jaxacrobot.runtime import load_artifact
+
+    art = tmp_path / "hinf_r8.json"
+    assert main(["export", str(out), "--out", str(art), "--reduced"]) == 0
+    a = load_artifact(art)
+    np.testing.assert_allclose(np.asarray(a.controller.A), design.reduced[0], rtol=1e-12, atol=1e-12)
+    assert a.actuator.mode == "pneumatic"
+    x4, tau = equilibrium(model.robot(), math.radians(45.0))
+    np.testing.assert_allclose(np.asarray(a.set_point.x_eq), np.asarray(x4), atol=1e-12)
+    assert main(["export", str(out / "controller.json"), "--out", str(tmp_path / "x.json"), "--set-point", "75"]) == 2
+    assert "outside the design range" in capsys.readouterr().err
+    assert not (tmp_path / "x.json").exists()
 
 
 def test_synth_cli_bad_config_exits_2_and_writes_nothing(tmp_path, capsys):
@@ -239,3 +252,24 @@ def test_shipped_configs_parse():
     for q in (30, 45, 60):
         c = load_roa_config(Path(__file__).parents[1] / f"experiments/configs/robot_q{q}_lqr5_pneumatic.toml")
         assert (c.controller.states, c.plant.fidelity) == (5, "pneumatic")
+
+
+def test_export_from_a_tune_result(tmp_path, capsys):
+    """The committed tune_hinf_cutoffs result exports its 19-state controller."""
+    from pathlib import Path
+
+    from jaxacrobot.runtime import load_artifact
+
+    src = Path(__file__).parents[1] / "experiments/results/tune_hinf_cutoffs/result.json"
+    doc = json.loads(src.read_text())
+    art = tmp_path / "tuned.json"
+    assert main(["export", str(src), "--out", str(art), "--mode", "torque"]) == 0
+    a = load_artifact(art)
+    np.testing.assert_allclose(np.asarray(a.controller.A), np.array(doc["controller"]["A"]), rtol=1e-12)
+    assert a.actuator.mode == "torque"
+    assert main(["export", str(src), "--out", str(tmp_path / "y.json"), "--reduced"]) == 2
+    assert "--reduced" in capsys.readouterr().err
+    bad = tmp_path / "bad.json"
+    bad.write_text("{\"a\": 1}")
+    assert main(["export", str(bad), "--out", str(tmp_path / "z.json")]) == 2
+    assert "source: not a jaxacrobot" in capsys.readouterr().err
