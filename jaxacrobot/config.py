@@ -271,7 +271,7 @@ def _parse_controller(t: dict, n: int = 4) -> ControllerConfig:
                       f"got {kind!r}")
 
 
-def _integer(key: str, v: Any, lo: int) -> int:
+def _integer(key: str, v: Any, lo: int = 0) -> int:
     if isinstance(v, bool) or not isinstance(v, int) or v < lo:
         raise ConfigError(f"{key}: expected an integer >= {lo}, got {v!r}")
     return v

@@ -85,10 +85,12 @@ _CACHE: dict = {}
 
 
 def _key(p, spec):
+    """Memo key of a design, or None when the parameters are not hashable (traced, arrays)."""
     try:
-        return (p, spec), hash((p, spec))
-    except TypeError:  # traced or array-valued parameters: no memo
-        return None, None
+        hash((p, spec))
+    except TypeError:
+        return None
+    return (p, spec)
 
 
 def design_hinf(p, spec: HinfSpec = HinfSpec()) -> HinfDesign:
@@ -98,14 +100,14 @@ def design_hinf(p, spec: HinfSpec = HinfSpec()) -> HinfDesign:
         ValueError: an assumption of the synthesis fails (named), or no level up to the
             bisection's bound is feasible.
     """
-    key, _ = _key(p, spec)
+    key = _key(p, spec)
     if key is not None and key in _CACHE:
         return _CACHE[key]
     from jaxacrobot.control.hinf import hinfsyn
     from jaxacrobot.control.reduce import reduce
     from jaxacrobot.control.uncertain import generalized_plant, uncertain_linearization
 
-    full_key, _ = _key(p, dataclasses.replace(spec, order=0))
+    full_key = _key(p, dataclasses.replace(spec, order=0))
     base = _CACHE.get(full_key) if full_key is not None else None
     if base is None:
         lo, hi = (math.radians(v) for v in spec.q1_range_deg)
@@ -201,12 +203,11 @@ def parse_synth_config(doc: dict) -> SynthConfig:
         if not sp or not all(0 < v < 90 for v in sp):
             raise ConfigError(f"evaluate.set_points_deg: expected set points in (0, 90) deg, got {list(sp)}")
         kw["set_points_deg"] = sp
-    for k in ("fidelities",):
-        if k in ev:
-            v = ev[k]
-            if not isinstance(v, list) or not v or any(f not in ("ideal", "lag", "pneumatic") for f in v):
-                raise ConfigError(f"evaluate.{k}: expected a list of \"ideal\", \"lag\", \"pneumatic\", got {v!r}")
-            kw[k] = tuple(v)
+    if "fidelities" in ev:
+        v = ev["fidelities"]
+        if not isinstance(v, list) or not v or any(f not in ("ideal", "lag", "pneumatic") for f in v):
+            raise ConfigError(f"evaluate.fidelities: expected a list of \"ideal\", \"lag\", \"pneumatic\", got {v!r}")
+        kw["fidelities"] = tuple(v)
     if "reduced_order" in ev:
         kw["reduced_order"] = _integer("evaluate.reduced_order", ev["reduced_order"], 0)
     if "compare_lqr" in ev:
@@ -398,17 +399,26 @@ def _bode_closed_loop(design: HinfDesign, path) -> None:
 # ---------------------------------------------------------------------------- evaluation
 
 
+def _controllers(cfg: SynthConfig) -> list[tuple[str, Any]]:
+    """The evaluated controllers, ``(label, ControllerConfig)``: the H-infinity design, its
+    reduction, the robot LQRs."""
+    from jaxacrobot.config import ControllerConfig
+
+    ev, ctrl = cfg.evaluate, cfg.base.controller
+    ctrls = [("hinf", ctrl)]
+    if ev.reduced_order:
+        ctrls.append((f"hinf_r{ev.reduced_order}",
+                      dataclasses.replace(ctrl, hinf=dataclasses.replace(ctrl.hinf, order=ev.reduced_order))))
+    ctrls += [(f"lqr{s}", ControllerConfig("robot_lqr", states=s)) for s in ev.compare_lqr]
+    return ctrls
+
+
 def _case_configs(cfg: SynthConfig) -> list[tuple[dict, RoaConfig]]:
     """Every map of the evaluation: (row labels, ROA config)."""
-    ev, base = cfg.evaluate, cfg.base
-    ctrls = [("hinf", base.controller)]
-    if ev.reduced_order:
-        ctrls.append((f"hinf_r{ev.reduced_order}", dataclasses.replace(
-            base.controller, hinf=dataclasses.replace(base.controller.hinf, order=ev.reduced_order))))
-    from jaxacrobot.config import ControllerConfig, PlantConfig, SetpointConfig
+    from jaxacrobot.config import PlantConfig, SetpointConfig
 
-    for s in ev.compare_lqr:
-        ctrls.append((f"lqr{s}", ControllerConfig("robot_lqr", states=s)))
+    ev, base = cfg.evaluate, cfg.base
+    ctrls = _controllers(cfg)
     runs = []
     plants = [(fid, 1.0, 1.0, base.criteria.reference) for fid in ev.fidelities]
     plants += [(ev.model_error_fidelity, m, i, ref) for ref in ev.model_error_references for m, i in ev.model_errors]
@@ -543,16 +553,11 @@ def run_synth(cfg: SynthConfig, *, log: Callable[[str], None] | None = None,
     files["counts.png"] = lambda path: _plot_counts(rows, path)
     responses = []
     if ev.response_s > 0:
-        for cname, cc, fid in ([("hinf", base.controller, "lag")]
-                               + ([(f"hinf_r{ev.reduced_order}", dataclasses.replace(
-                                   base.controller, hinf=dataclasses.replace(spec, order=ev.reduced_order)), "lag")]
-                                  if ev.reduced_order else [])
-                               + [(f"lqr{s}", dataclasses.replace(base.controller, kind="robot_lqr", states=s,
-                                                                  hinf=None), "lag") for s in ev.compare_lqr]):
-            from jaxacrobot.config import PlantConfig, SetpointConfig
+        from jaxacrobot.config import PlantConfig, SetpointConfig
 
+        for cname, cc in _controllers(cfg):  # on the torque-lag plant, as Fig. 9 compares them
             rc = dataclasses.replace(base, name=cname, controller=cc,
-                                     setpoint=SetpointConfig(ev.response_set_point_deg), plant=PlantConfig(fid))
+                                     setpoint=SetpointConfig(ev.response_set_point_deg), plant=PlantConfig("lag"))
             responses.append((cname, push_response(rc, push_q1dot=ev.push_q1dot, duration_s=ev.response_s)))
         files["responses.json"] = (json.dumps({k: v for k, v in responses}) + "\n").encode()
         files["responses.png"] = lambda path: _plot_responses(responses, path)

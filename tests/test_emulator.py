@@ -162,6 +162,17 @@ def test_stepper_holds_equilibrium(design):
 # ---------------------------------------------------------------------------------------
 
 
+def _assert_matches_reference(log, xs, us, ts):
+    """The runtime + emulator log equals the JAX simulation: angles and rates to 1e-6 (rad,
+    rad/s), pressures to 1e-6 relative, valve command and torque to 1e-6."""
+    for i, name in enumerate(("q1", "q2", "q1dot", "q2dot")):
+        np.testing.assert_allclose(log[name], xs[:, i], rtol=0, atol=1e-6, err_msg=name)
+    for i, name in ((4, "p1"), (5, "p2")):
+        np.testing.assert_allclose(log[name], xs[:, i], rtol=1e-6, atol=0, err_msg=name)
+    np.testing.assert_allclose(log["valve"], us, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(log["torque"], ts, rtol=0, atol=1e-6)
+
+
 def _reference(p, doc, x0, steps, push_step, push_q1dot):
     """The exported discrete-time design simulated in JAX: the runtime's rate filter, state
     feedback, torque clip and force law (pneumatic module's valve_command) per period, the
@@ -202,12 +213,7 @@ def test_lockstep_closed_loop_matches_jax_simulation(design):
     xs, us, ts = _reference(p, doc, x0, steps, round(push_at / DT), push)
     assert log["safe"].max() == 0.0
     assert np.degrees(np.abs(xs[:, 0] - x0[0]).max()) > 5.0  # the push does move the robot
-    for i, name in enumerate(("q1", "q2", "q1dot", "q2dot")):
-        np.testing.assert_allclose(log[name], xs[:, i], rtol=0, atol=1e-6, err_msg=name)
-    for i, name in ((4, "p1"), (5, "p2")):
-        np.testing.assert_allclose(log[name], xs[:, i], rtol=1e-6, atol=0, err_msg=name)
-    np.testing.assert_allclose(log["valve"], us, rtol=0, atol=1e-6)
-    np.testing.assert_allclose(log["torque"], ts, rtol=0, atol=1e-6)
+    _assert_matches_reference(log, xs, us, ts)
 
 
 # ---------------------------------------------------------------------------------------
@@ -409,9 +415,4 @@ def test_cross_process_lockstep_udp_matches_jax_simulation(design, tmp_path):
     assert log["safe"].max() == 0.0
     xs, us, ts = _reference(p, doc, x0, steps, -1, 0.0)
     assert np.degrees(np.abs(xs[:, 0] - xs[-1, 0]).max()) > 2.0  # a real transient
-    for i, name in enumerate(("q1", "q2", "q1dot", "q2dot")):
-        np.testing.assert_allclose(log[name], xs[:, i], rtol=0, atol=1e-6, err_msg=name)
-    for i, name in ((4, "p1"), (5, "p2")):
-        np.testing.assert_allclose(log[name], xs[:, i], rtol=1e-6, atol=0, err_msg=name)
-    np.testing.assert_allclose(log["valve"], us, rtol=0, atol=1e-6)
-    np.testing.assert_allclose(log["torque"], ts, rtol=0, atol=1e-6)
+    _assert_matches_reference(log, xs, us, ts)

@@ -65,8 +65,8 @@ def build_controller(cfg: RoaConfig, p) -> StateFeedback | LinearController:
     return StateFeedback(res.K[0], x_eq, u_eq)
 
 
-def describe_controller(cfg: RoaConfig, controller, x_eq) -> dict:
-    """JSON-ready description of a built controller (``roa.json``'s ``controller``)."""
+def describe_controller(cfg: RoaConfig, p, controller, x_eq) -> dict:
+    """JSON-ready description of a controller built on the model ``p`` (``roa.json``'s ``controller``)."""
     d = {"designed_as": cfg.controller.kind, "x_eq": np.asarray(x_eq).tolist(), "u_eq": float(controller.u_eq)}
     if isinstance(controller, LinearController):
         d = {"kind": "linear", **d, "order": int(controller.state_size),
@@ -74,7 +74,7 @@ def describe_controller(cfg: RoaConfig, controller, x_eq) -> dict:
              "hinf": dataclasses.asdict(cfg.controller.hinf)}
         from jaxacrobot.synth import design_hinf
 
-        design = design_hinf(cfg.model.build(), cfg.controller.hinf)
+        design = design_hinf(p, cfg.controller.hinf)  # memoized: the design build_controller made
         d.update(gamma=design.gamma, gamma_opt=design.gamma_opt)
         return d
     d = {"kind": "state_feedback", **d, "K": np.asarray(controller.K).ravel().tolist()}
@@ -164,7 +164,7 @@ def run_roa(cfg: RoaConfig, *, progress=None) -> dict:
         "model": {"preset": cfg.model.preset, **p.to_dict()},
         "plant": {"fidelity": cfg.plant.fidelity, "states": int(x_eq.shape[0]),
                   "mass_scale": cfg.plant.mass_scale, "inertia_scale": cfg.plant.inertia_scale},
-        "controller": describe_controller(cfg, controller, x_eq),
+        "controller": describe_controller(cfg, p, controller, x_eq),
         "criteria": {**dataclasses.asdict(cfg.criteria), "reference_used": "rest" if use_rest else "set_point"},
         "sim": {"dt": cfg.sim.dt, "integrator": "rk4", "dtype": "float64"},
         "certificate": None if cert is None else {"level": cert.level, "samples": cert.samples},

@@ -58,7 +58,7 @@ def push_response(cfg: RoaConfig, *, push_q1dot: float = 0.5, duration_s: float 
         "tau_cmd_Nm": np.asarray(tau_cmd).tolist(),
         "set_point_deg": [math.degrees(x_eq[0]), math.degrees(x_eq[1])],
         "fidelity": cfg.plant.fidelity,
-        "controller": describe_controller(cfg, controller, x_eq),
+        "controller": describe_controller(cfg, p, controller, x_eq),
         "stays_up": bool(np.all(np.isfinite(xs)) and abs(math.degrees(xs[-1, 0] - x_eq[0])) <= 5.0),
     }
 

@@ -96,6 +96,7 @@ from jaxacrobot.config import (
     GridConfig,
     ModelConfig,
     _check_keys,
+    _integer,
     _number,
     _numbers,
     _parse_criteria,
@@ -194,12 +195,6 @@ class TuneConfig:
     def simulations(self) -> int:
         """Grid simulations of the gradient run, and so of the random search."""
         return self.optimizer.iterations + 1
-
-
-def _int(key, v, lo=0):
-    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-        raise ConfigError(f"{key}: expected an integer >= {lo}, got {v!r}")
-    return v
 
 
 def _string(key, v, choices=None):
@@ -331,7 +326,7 @@ def _parse_goal(t: dict, design: DesignConfig) -> GoalConfig:
     coverage = _positive("goal.coverage", t.get("coverage", 0.95))
     if coverage > 1:
         raise ConfigError(f"goal.coverage: must be in (0, 1], got {coverage!r}")
-    steps = _int("goal.bisect_steps", t.get("bisect_steps", 6))
+    steps = _integer("goal.bisect_steps", t.get("bisect_steps", 6))
     if kind == "min_radius" and design.r_bounds is None:
         raise ConfigError("goal.kind: \"min_radius\" needs \"r\" in design.tune")
     for k in ("coverage", "bisect_steps"):
@@ -347,7 +342,7 @@ def _parse_surrogate(t: dict, criteria: CriteriaConfig) -> SurrogateSpec:
     kw = {}
     for k, v in t.items():
         if k == "chunk":
-            kw[k] = _int(f"surrogate.{k}", v, 1)
+            kw[k] = _integer(f"surrogate.{k}", v, 1)
         elif k == "score":
             kw[k] = _string(f"surrogate.{k}", v, ("final", "dwell"))
         else:
@@ -364,7 +359,7 @@ def _parse_optimizer(t: dict) -> tuple[OptimizerSpec, float]:
     for k, v in t.items():
         key = f"optimizer.{k}"
         if k in ("iterations", "exact_every", "checkpoint_every"):
-            kw[k] = _int(key, v)
+            kw[k] = _integer(key, v)
         elif k in ("schedule", "gradient"):
             kw[k] = _string(key, v)
         elif k == "temperature":
@@ -474,11 +469,11 @@ def parse_tune_config(doc: dict) -> TuneConfig:
         surrogate=_parse_surrogate(_table("surrogate", doc.get("surrogate", {})), criteria),
         optimizer=opt,
         penalty=penalty,
-        seed=_int("random_search.seed", rs.get("seed", 0)),
+        seed=_integer("random_search.seed", rs.get("seed", 0)),
         grid=_parse_grid(_table("grid", doc.get("grid", {}))),
         verify=_parse_verify(_table("verify", doc.get("verify", {})), criteria),
         criteria=criteria,
-        devices=_int("sim.devices", sim.get("devices", 0)),
+        devices=_integer("sim.devices", sim.get("devices", 0)),
         baselines=_parse_baselines(doc.get("baseline", []), model, design),
         name=name,
     )
