@@ -93,6 +93,38 @@ def test_dynamic_controller_equals_static_feedback():
     np.testing.assert_array_equal(a.diverged, b.diverged)
 
 
+def test_suspended_runs_resume_exactly(monkeypatch):
+    # the queue's passes suspend undecided runs at each budget and resume them later;
+    # with a budget every 5 chunks the outcomes and decision times equal the default's
+    import importlib
+
+    sweep_module = importlib.import_module("jaxacrobot.roa.sweep")
+    p, c = _spong_controller()
+    g = make_grid(np.asarray(c.x_eq), GridSpec((-90, 90, 15), (-90, 90, 15)))
+    crit = Criteria(3.0, 5.0, 720.0)
+    cert = certify(model.dynamics, p, c, c.x_eq, dt=0.002, tolerance_deg=5.0)
+    ref = sweep(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit, certificate=cert, slots=16, chunk=10)
+    monkeypatch.setattr(sweep_module, "_budgets", lambda steps, chunk: tuple(range(5 * chunk, steps, 5 * chunk)) + (steps,))
+    many = sweep(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit, certificate=cert, slots=16, chunk=10)
+    assert 0 < ref.converged.sum() < g.x0.shape[0] and np.any(ref.decided_s > 0.5)  # runs span many passes
+    np.testing.assert_array_equal(many.converged, ref.converged)
+    np.testing.assert_array_equal(many.diverged, ref.diverged)
+    np.testing.assert_array_equal(many.decided_s, ref.decided_s)
+
+
+def test_certify_rejects_a_neutral_mode():
+    # a decoupled integrator (eigenvalue 0, like the pneumatic plant's conserved air
+    # mass) admits no strictly decreasing quadratic Lyapunov function
+    p, c = _spong_controller()
+
+    def plant(params, x, u):
+        return jnp.concatenate([model.dynamics(params, x[:4], u), 0.0 * x[4:]])
+
+    x_eq = np.concatenate([np.asarray(c.x_eq), [0.3]])
+    assert certify(plant, p, c, x_eq, dt=0.002, tolerance_deg=5.0) is None
+    assert certify(model.dynamics, p, c, c.x_eq, dt=0.002, tolerance_deg=5.0) is not None
+
+
 def _paper_config(name):
     return load_roa_config(paper_configs_dir() / f"{name}.toml")
 

@@ -97,8 +97,13 @@ class StateFeedback:
 
     def output(self, z: Array, x: Array) -> Array:
         d = _deviation(x, self.x_eq)
-        K = jnp.reshape(self.K, (-1,) + (1,) * (d.ndim - 1))
-        return self.u_eq - jnp.sum(K * d, axis=0)  # elementwise: fuses in batched sweeps
+        K = jnp.reshape(self.K, (-1,))
+        # an unrolled sum rather than a reduction: stays elementwise (one fused
+        # loop) in batched sweeps
+        acc = K[0] * d[0]
+        for i in range(1, K.shape[0]):
+            acc = acc + K[i] * d[i]
+        return self.u_eq - acc
 
     def state_derivative(self, z: Array, x: Array) -> Array:
         return z
@@ -232,4 +237,9 @@ def closed_loop(plant: Callable[[Array, Array], Array], controller, n_plant: int
         u = controller.output(z, x)
         return jnp.concatenate([plant(x, u), controller.state_derivative(z, x)])
 
-    return field
+    def static_field(xi):
+        # no controller state: skip the empty slice and concatenation, which cost
+        # XLA's CPU fusion ~9x in batched sweeps
+        return plant(xi, controller.output(xi[n_plant:], xi))
+
+    return static_field if controller.state_size == 0 else field

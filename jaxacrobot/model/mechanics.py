@@ -23,6 +23,7 @@ import jax.numpy as jnp
 
 from jaxacrobot._types import Array, Config, Scalar, State, Velocity
 from jaxacrobot.model.params import AcrobotParams
+from jaxacrobot.model.trig import sincos
 
 __all__ = [
     "positions",
@@ -72,7 +73,7 @@ def positions(p: AcrobotParams, q: Config) -> dict[str, Array]:
 
 
 class _Trig(NamedTuple):
-    """Sines and cosines of a pose, computed once per evaluation (4 transcendentals)."""
+    """Sines and cosines of a pose, computed once per evaluation (two :func:`sincos`)."""
 
     s1: Array
     c1: Array
@@ -83,7 +84,7 @@ class _Trig(NamedTuple):
 
 
 def _trig(q: Config) -> _Trig:
-    s1, c1, s2, c2 = jnp.sin(q[0]), jnp.cos(q[0]), jnp.sin(q[1]), jnp.cos(q[1])
+    (s1, c1), (s2, c2) = sincos(q[0]), sincos(q[1])
     return _Trig(s1, c1, s2, c2, s1 * c2 + c1 * s2, c1 * c2 - s1 * s2)
 
 
@@ -170,20 +171,21 @@ def dynamics(p: AcrobotParams, x: State, tau: Scalar) -> State:
     Returns:
         ``[q1dot, q2dot, q1ddot, q2ddot]``, the shape of ``x``.
     """
-    q, qdot = x[:2], x[2:]
     tau = jnp.asarray(tau)
     if x.ndim == 1:
         tau = jnp.reshape(tau, ())
-    t = _trig(q)
+    # written per component (no stacked intermediates), so that batched sweeps
+    # compile to a few elementwise loops
+    q1, q2, w1, w2 = x[0], x[1], x[2], x[3]
+    t = _trig((q1, q2))
     m11, m12, m22 = _mass_entries(p, t)
-    c1, c2 = _coriolis_terms(p, t, qdot)
+    c1, c2 = _coriolis_terms(p, t, (w1, w2))
     g1, g2 = _gravity_terms(p, t)
     # generalized forces minus bias (Coriolis + gravity + damping); joint 1 is unactuated
-    rhs1 = -(c1 + g1 + p.b1 * qdot[0])
-    rhs2 = tau - (c2 + g2 + p.b2 * qdot[1])
+    rhs1 = -(c1 + g1 + p.b1 * w1)
+    rhs2 = tau - (c2 + g2 + p.b2 * w2)
     det = m11 * m22 - m12 * m12  # closed-form 2x2 solve
-    qddot = jnp.stack([m22 * rhs1 - m12 * rhs2, m11 * rhs2 - m12 * rhs1]) / det
-    return jnp.concatenate([qdot, qddot])
+    return jnp.stack([w1, w2, (m22 * rhs1 - m12 * rhs2) / det, (m11 * rhs2 - m12 * rhs1) / det])
 
 
 def kinetic_energy(p: AcrobotParams, x: State) -> Array:

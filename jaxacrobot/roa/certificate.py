@@ -27,9 +27,9 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.linalg
 
 from jaxacrobot.control.controllers import closed_loop
-from jaxacrobot.control.riccati import solve_lyapunov
 from jaxacrobot.sim.integrate import rk4_step
 
 __all__ = ["Certificate", "certify"]
@@ -52,18 +52,24 @@ class Certificate(NamedTuple):
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
-def _linearize_closed_loop(plant, n_plant, params, controller, xi_eq):
-    F = closed_loop(lambda x, u: plant(params, x, u), controller, n_plant)
-    return F(xi_eq), jax.jacfwd(F)(xi_eq)
+def _probe(plant, n_plant, params, controller, xi_eq, P, d, dt):
+    """``F(xi_eq)``, its Jacobian ``A``, and ``V(step(xi_eq + d) - xi_eq) / V(d)`` per sample.
 
-
-@functools.partial(jax.jit, static_argnums=(0, 1))
-def _decrease_ratio(plant, n_plant, params, controller, xi_eq, P, d, dt):
+    One compiled program serves the linearization (first call, any ``P``) and every
+    level's check (compilation dominates the certificate's cost).
+    """
     F = closed_loop(lambda x, u: plant(params, x, u), controller, n_plant)
-    step = jax.vmap(lambda xi: rk4_step(lambda s, _: F(s), xi, None, dt))
+    n = d.shape[1]
+
+    def field(comps, _):
+        f = F(jnp.stack(comps))
+        return tuple(f[i] for i in range(n))
+
+    # the sweep's step map, in the sweep's layout (one array per state component)
+    step = jax.vmap(lambda comps: rk4_step(field, comps, None, dt))
+    d_next = jnp.stack(step(tuple(xi_eq[i] + d[:, i] for i in range(n))), axis=1) - xi_eq
     V = lambda dd: jnp.einsum("bi,ij,bj->b", dd, P, dd)
-    d_next = step(xi_eq + d) - xi_eq
-    return V(d_next) / V(d)
+    return F(xi_eq), jax.jacfwd(F)(xi_eq), V(d_next) / V(d)
 
 
 def certify(
@@ -99,22 +105,30 @@ def certify(
         stable for the linearized closed loop or no level verifies (the sweep
         then runs every non-diverging initial condition to the horizon).
     """
-    x_eq = jnp.asarray(x_eq)
+    x_eq = np.asarray(x_eq, dtype=float)
     n_plant = x_eq.shape[0]
     if xi_eq is None:
-        xi_eq = jnp.concatenate([x_eq, jnp.zeros(controller.state_size, dtype=x_eq.dtype)])
-    xi_eq = jnp.asarray(xi_eq)
-    f_eq, A = _linearize_closed_loop(plant, n_plant, params, controller, xi_eq)
-    if not bool(jnp.all(jnp.abs(f_eq) < 1e-8 * (1 + jnp.max(jnp.abs(A))))):
+        xi_eq = np.concatenate([x_eq, np.zeros(controller.state_size)])
+    xi_eq = np.asarray(xi_eq, dtype=float)
+    n = xi_eq.shape[0]
+    d_shape = ((directions + 2) * len(shells), n)
+    # linearize (the ratios of this first call are not used)
+    # numpy arguments: eager jnp constructors would each compile a program
+    f_eq, A, _ = _probe(plant, n_plant, params, controller, xi_eq, np.eye(n), np.ones(d_shape), dt)
+    f_eq, A = np.asarray(f_eq), np.asarray(A)
+    # the small dense linear algebra runs in numpy/scipy (no gradients are needed here)
+    if not (np.all(np.isfinite(A)) and np.all(np.abs(f_eq) < 1e-8 * (1 + np.max(np.abs(A))))):
         return None  # not an equilibrium of the closed loop
-    if not bool(jnp.max(jnp.real(jnp.linalg.eigvals(A))) < 0):
+    eig = np.linalg.eigvals(A)
+    # exponentially stable with a margin: a neutral mode (e.g. the pneumatic plant's
+    # conserved air mass, eigenvalue ~1e-15) admits no strictly decreasing quadratic V
+    if not np.max(eig.real) < -1e-9 * (1.0 + np.max(np.abs(eig))):
         return None
-    n = A.shape[0]
-    P = solve_lyapunov(A, jnp.eye(n, dtype=A.dtype))
-    P = 0.5 * (P + P.T)
-    P_np = np.asarray(P)
+    P_np = scipy.linalg.solve_continuous_lyapunov(A.T, -np.eye(n))  # A^T P + P A + I = 0
+    P_np = 0.5 * (P_np + P_np.T)
     if not np.all(np.isfinite(P_np)) or np.linalg.eigvalsh(P_np).min() <= 0:
         return None
+    P = P_np
     tol = math.radians(tolerance_deg)
     level = tol**2 / np.linalg.inv(P_np)[0, 0]
     # required decrease per step: half the linear rate V' <= -|d|^2 <= -V / lmax(P)
@@ -128,7 +142,7 @@ def certify(
     w = np.concatenate([w, e0[None], -e0[None]])
     for _ in range(40):
         d = np.concatenate([w * math.sqrt(level * s) for s in shells])
-        ratios = np.asarray(_decrease_ratio(plant, n_plant, params, controller, xi_eq, P, jnp.asarray(d), dt))
+        ratios = np.asarray(_probe(plant, n_plant, params, controller, xi_eq, P, d, dt)[2])
         if np.all(np.isfinite(ratios)) and np.all(ratios <= ratio_max):
             return Certificate(P_np, 0.5 * level, np.asarray(xi_eq), int(d.shape[0]))
         level *= 0.5

@@ -15,12 +15,23 @@ contained in the tolerance band (:mod:`jaxacrobot.roa.certificate`). The map is
 therefore identical to the full-horizon run (tests prove it on the paper's
 configurations).
 
-Work is organised as a queue per device: a fixed number of slots is integrated
-in lock-step; every ``chunk`` steps the slots whose outcome is decided write
-their result and take the next pending initial condition. Shapes stay static,
-so one compiled program serves a whole map. The initial-condition axis is
-sharded over a :class:`jax.sharding.Mesh` of all devices with ``shard_map``;
-each device runs its own queue.
+Work is organised as a queue per device: a fixed number of slots (128) is
+integrated in lock-step; every ``chunk`` steps the slots whose outcome is decided
+write their result and take the next pending initial condition. The queue runs
+in passes with growing step budgets (1/20, 1/5, all of the horizon): a run still
+undecided when it has used the pass's budget is suspended and resumes in the
+next pass, where the long runs start together instead of straggling one by one
+behind a drained queue (suspending and resuming changes nothing in a run).
+Shapes stay static, so one compiled program serves a whole map. The
+initial-condition axis is sharded over a :class:`jax.sharding.Mesh` of all
+devices with ``shard_map``; each device runs its own queue.
+
+The per-step cost is what XLA's CPU fusion makes of the step: states are kept
+as one array per component and the RK4 stages combine components directly (no
+stacked intermediates), and the model's sines and cosines come from
+:func:`jaxacrobot.model.trig.sincos` (polynomials that fuse and vectorize)
+instead of XLA's scalar ``sin``/``cos``; together about 2.7x fewer nanoseconds
+per trajectory step than vmapping the stacked-array step with ``jnp.sin``.
 """
 
 from __future__ import annotations
@@ -97,6 +108,10 @@ class SweepResult(NamedTuple):
         return int(np.sum(self.converged))
 
 
+# Lock-step width per device: on CPU the per-lane cost of a step is nearly flat from 32
+# to ~176 lanes (the step's intermediates stay in L1) and rises beyond.
+_DEFAULT_SLOTS = 128
+
 _progress_sink = None  # set by sweep() for the duration of a call with progress
 
 
@@ -105,20 +120,23 @@ def _report(shard, done, total):
         _progress_sink(int(shard), int(done), int(total))
 
 
-def _queue_sweep(plant, n_plant, steps, chunk, slots, report, sharded, params, controller, x0s, xi_eq, P, level, q1_star, dt,
-                 tol, lim):
+def _queue_sweep(plant, n_plant, steps, chunk, slots, budgets, report, sharded, params, controller, x0s, xi_eq, P,
+                 level, q1_star, dt, tol, lim):
     """Run one device's work queue. Returns (status int8 (N,), decided_step int32 (N,))."""
     n_ic = x0s.shape[0]
     F = closed_loop(lambda x, u: plant(params, x, u), controller, n_plant)
-    # structure of arrays: states are (n_xi, slots); plants and controllers are written
-    # for one state and vmapped over the slot axis
-    xi0s = jnp.concatenate([x0s, jax.vmap(controller.initial_state)(x0s)], axis=1).T
-    step_all = jax.vmap(lambda xi: rk4_step(lambda s, _: F(s), xi, None, dt), in_axes=1, out_axes=1)
-
-    def load(idx):
-        return xi0s[:, jnp.minimum(idx, n_ic - 1)]
-
+    xi0 = jnp.concatenate([x0s, jax.vmap(controller.initial_state)(x0s)], axis=1)
+    n_xi = xi0.shape[1]
     never = jnp.iinfo(jnp.int32).max
+
+    def field(comps, _):
+        d = F(jnp.stack(comps))
+        return tuple(d[i] for i in range(n_xi))
+
+    # structure of arrays, one (slots,) array per state component: plants and
+    # controllers are written for one state and vmapped over the slots, and the RK4
+    # stages combine components directly, so a step compiles to a few fused loops
+    step_all = jax.vmap(lambda comps: rk4_step(field, comps, None, dt))
 
     def advance(carry, k):
         xi, first, base = carry
@@ -128,56 +146,86 @@ def _queue_sweep(plant, n_plant, steps, chunk, slots, report, sharded, params, c
         first = jnp.where((first == never) & out, base + k + 1, first)
         return (xi, first, base), None
 
+    # The queue holds every initial condition's current state, its step count and the
+    # step it first went beyond the limit. Passes with growing step budgets: a run
+    # that is undecided when it has used the pass's budget is suspended (written back
+    # to the queue) and resumes in the next pass, when every slot starts together, so
+    # the few long runs do not straggle alone behind a drained queue.
     def body(state):
-        xi, count, first, idx, ptr, status, decided = state
-        # chunk divides the horizon and slots start on chunk boundaries, so
-        # every slot reaches the horizon exactly at a chunk end: no per-step masks
+        xi, count, first, idx, ptr, queue, status, decided, order, n_pending, budget = state
+        # chunk divides the horizon and every budget, and slots start on chunk
+        # boundaries, so every slot reaches them exactly at a chunk end
         (xi, first, _), _ = jax.lax.scan(advance, (xi, first, count), jnp.arange(chunk, dtype=jnp.int32))
         count = count + jnp.int32(chunk)
-        d = xi - xi_eq[:, None]
+        d = jnp.stack(xi) - xi_eq[:, None]
         inside = jnp.einsum("ib,ij,jb->b", d, P, d) <= level
-        diverged = (first != never) | ~jnp.all(jnp.isfinite(xi), axis=0)
+        finite = functools.reduce(jnp.logical_and, [jnp.isfinite(c) for c in xi])
+        diverged = (first != never) | ~finite
         at_end = count >= steps
         ok_end = jnp.abs(xi[0] - q1_star) <= tol
         code = jnp.where(diverged, _DIVERGED,
                jnp.where(inside, _CERTIFIED,
                jnp.where(at_end, jnp.where(ok_end, _CONVERGED, _NOT_CONVERGED), _PENDING))).astype(jnp.int8)
-        retired = (code != _PENDING) & (idx < n_ic)
+        busy = idx < n_ic
+        retired = (code != _PENDING) & busy
+        suspended = (code == _PENDING) & busy & (count >= budget)
         target = jnp.where(retired, idx, n_ic)  # out of range -> dropped
         status = status.at[target].set(code, mode="drop")
         decided = decided.at[target].set(jnp.minimum(first, count), mode="drop")
-        # refill retired slots with the next pending initial conditions
-        rank = jnp.cumsum(retired) - 1
-        new_idx = jnp.where(retired, ptr + rank, idx)
-        ptr = ptr + jnp.sum(retired)
-        xi = jnp.where(retired[None, :], load(new_idx), xi)
-        count = jnp.where(retired, 0, count)
-        first = jnp.where(retired, never, first)
+        # the queue packs each run's state, step count and first step beyond the
+        # limit in one float64 row (the integers are exact), one scatter and one gather
+        rows = jnp.stack(xi + (count.astype(xi[0].dtype), first.astype(xi[0].dtype)), axis=1)
+        queue = queue.at[jnp.where(suspended, idx, n_ic)].set(rows, mode="drop")
+        # refill freed slots with the next pending runs of this pass
+        free = retired | suspended
+        pos = ptr + jnp.cumsum(free, dtype=jnp.int32) - 1
+        idx = jnp.where(free, jnp.where(pos < n_pending, order[jnp.minimum(pos, n_ic - 1)], n_ic), idx)
+        ptr = ptr + jnp.sum(free, dtype=jnp.int32)
+        rows = jnp.where(free[:, None], queue[jnp.minimum(idx, n_ic - 1)], rows)
+        xi, count, first = _unpack(rows, n_xi)
         if report:
             shard = jax.lax.axis_index("ic") if sharded else 0
             jax.debug.callback(_report, shard, jnp.sum(status != _PENDING), n_ic)
-        return xi, count, first, new_idx, ptr, status, decided
+        return xi, count, first, idx, ptr, queue, status, decided, order, n_pending, budget
 
-    def cond(state):
-        return jnp.any(state[3] < n_ic)
+    def run_pass(k, carry):
+        queue, status, decided = carry
+        pending = status == _PENDING
+        order = jnp.argsort(~pending, stable=True).astype(jnp.int32)
+        n_pending = jnp.sum(pending, dtype=jnp.int32)
+        budget = jnp.asarray(budgets, jnp.int32)[k]
+        pos = jnp.arange(slots, dtype=jnp.int32)
+        idx = jnp.where(pos < n_pending, order[jnp.minimum(pos, n_ic - 1)], n_ic)
+        xi, count, first = _unpack(queue[jnp.minimum(idx, n_ic - 1)], n_xi)
+        state = (xi, count, first, idx, jnp.int32(slots), queue, status, decided, order, n_pending, budget)
+        state = jax.lax.while_loop(lambda st: jnp.any(st[3] < n_ic), body, state)
+        return state[5], state[6], state[7]
 
-    idx0 = jnp.arange(slots)
-    state0 = (
-        load(idx0),
-        jnp.zeros(slots, jnp.int32),
-        jnp.full(slots, never, jnp.int32),
-        idx0,
-        jnp.asarray(slots),
-        jnp.zeros(n_ic, jnp.int8),
-        jnp.zeros(n_ic, jnp.int32),
-    )
-    out = jax.lax.while_loop(cond, body, state0)
-    return out[5], out[6]
+    queue = jnp.concatenate([xi0, jnp.zeros((n_ic, 1)), jnp.full((n_ic, 1), float(never))], axis=1)
+    carry = (queue, jnp.zeros(n_ic, jnp.int8), jnp.zeros(n_ic, jnp.int32))
+    _, status, decided = jax.lax.fori_loop(0, len(budgets), run_pass, carry)
+    return status, decided
+
+
+def _unpack(rows, n_xi):
+    """Queue rows (slots, n_xi + 2) -> (state components, step count, first step beyond the limit)."""
+    return (tuple(rows[:, i] for i in range(n_xi)), rows[:, n_xi].astype(jnp.int32),
+            rows[:, n_xi + 1].astype(jnp.int32))
+
+
+def _budgets(steps: int, chunk: int) -> tuple[int, ...]:
+    """Step budgets of the passes: 1/20 and 1/5 of the horizon (on chunk multiples), then all of it."""
+    out = []
+    for b in (steps // 20, steps // 5):
+        b = b // chunk * chunk
+        if b >= 8 * chunk and (not out or b > out[-1]):
+            out.append(b)
+    return tuple(out) + (steps,)
 
 
 @functools.lru_cache(maxsize=64)
-def _compiled(plant, n_plant, steps, chunk, slots, n_dev, report):
-    fn = functools.partial(_queue_sweep, plant, n_plant, steps, chunk, slots, report, n_dev > 1)
+def _compiled(plant, n_plant, steps, chunk, slots, budgets, n_dev, report):
+    fn = functools.partial(_queue_sweep, plant, n_plant, steps, chunk, slots, budgets, report, n_dev > 1)
     if n_dev == 1:
         return jax.jit(fn)
     mesh = Mesh(np.array(jax.devices()[:n_dev]), ("ic",))
@@ -220,7 +268,8 @@ def sweep(
         certificate: a :class:`jaxacrobot.roa.certificate.Certificate` for early
             retirement of converged runs, or None for none (divergence still retires).
         devices: devices to shard over (default: all).
-        slots: trajectories integrated in lock-step per device (default: scaled to N).
+        slots: trajectories integrated in lock-step per device (default 128, at
+            most N per device).
         chunk: at most this many steps between retirements (the largest divisor
             of the horizon's step count not above it is used).
         progress: optional ``progress(done, total)`` called from the host as
@@ -251,7 +300,7 @@ def sweep(
     chunk = max(k for k in range(1, max(1, int(chunk)) + 1) if steps % k == 0)
     per_dev = -(-n_ic // n_dev)
     if slots is None:
-        slots = int(min(per_dev, max(64, 8 * math.ceil(per_dev / 32))))
+        slots = _DEFAULT_SLOTS
     slots = int(min(max(1, slots), per_dev))
     pad = per_dev * n_dev - n_ic
     # padding repeats the set point: decided at once, and dropped below
@@ -266,7 +315,7 @@ def sweep(
         if np.shape(P) != (n_xi, n_xi):
             raise ValueError(f"certificate: P has shape {np.shape(P)}, expected ({n_xi}, {n_xi})")
 
-    fn = _compiled(plant, n_plant, steps, int(chunk), slots, n_dev, progress is not None)
+    fn = _compiled(plant, n_plant, steps, int(chunk), slots, _budgets(steps, int(chunk)), n_dev, progress is not None)
     args = (params, controller, _shard(x_all, n_dev), jnp.asarray(xi_eq), jnp.asarray(P),
             jnp.asarray(level), jnp.asarray(float(controller.x_eq[0] if q1_star is None else q1_star)),
             jnp.asarray(dt),

@@ -14,20 +14,22 @@ __all__ = ["rk4_step", "rollout"]
 VectorField = Callable[[Array, Array], Array]
 
 
-def rk4_step(f: VectorField, x: Array, u: Array, dt: float) -> Array:
+def rk4_step(f: VectorField, x, u: Array, dt: float):
     """One classical fourth-order Runge-Kutta step with ``u`` held constant.
 
     Args:
         f: vector field ``f(x, u) -> xdot``.
-        x: (n,) state.
+        x: (n,) state, or any pytree of arrays (e.g. a tuple of components, the
+            layout the sweeps use) with ``f`` returning the same structure.
         u: input held over the step (zero-order hold).
         dt: step (s).
     """
+    tm = jax.tree_util.tree_map
     k1 = f(x, u)
-    k2 = f(x + 0.5 * dt * k1, u)
-    k3 = f(x + 0.5 * dt * k2, u)
-    k4 = f(x + dt * k3, u)
-    return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    k2 = f(tm(lambda a, k: a + 0.5 * dt * k, x, k1), u)
+    k3 = f(tm(lambda a, k: a + 0.5 * dt * k, x, k2), u)
+    k4 = f(tm(lambda a, k: a + dt * k, x, k3), u)
+    return tm(lambda a, b, c, d, e: a + (dt / 6.0) * (b + 2.0 * c + 2.0 * d + e), x, k1, k2, k3, k4)
 
 
 def rollout(f: VectorField, x0: Array, us: Array, dt: float) -> Array:

@@ -1,0 +1,80 @@
+"""``sincos``: sine and cosine of one angle from one shared range reduction.
+
+XLA's CPU ``sin`` and ``cos`` in float64 cost about 8-10 ns per element each and
+are not vectorized; they dominated the region-of-attraction sweeps (16 of them per
+RK4 step). :func:`sincos` computes both with a Cody-Waite reduction modulo pi/2
+and two Taylor polynomials on ``[-pi/4, pi/4]``, using only multiplies, adds and
+selects, which XLA fuses and vectorizes: the pair costs about 6 ns per element.
+
+Accuracy (float64, tests/test_model.py against long-double libm): within 2.5 ulp for
+``|x| <= 1e5`` rad (the reduction's three-part pi/2 is exact for quadrant indices
+below 2**20, i.e. ``|x| < 1.6e6``); beyond that the error grows with ``|x|``
+(graceful, bounded results; a physical angle of 1e6 rad has no meaning here).
+Non-finite inputs give NaN. The derivative is exact: a ``custom_jvp`` returns
+``(cos, -sin)`` from the same function, so ``grad``, ``jacfwd`` and higher orders
+see the same values. Other dtypes (float32) fall back to ``jnp.sin``/``jnp.cos``.
+"""
+
+from __future__ import annotations
+
+import math
+from fractions import Fraction
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+__all__ = ["sincos"]
+
+
+def _split(v: Fraction, bits: int = 33) -> float:
+    """``v`` rounded down to ``bits`` significant bits (so k * part is exact)."""
+    m, e = math.frexp(float(v))
+    return math.ldexp(math.floor(m * 2**bits) / 2**bits, e)
+
+
+_PI = Fraction("3.14159265358979323846264338327950288419716939937510582097494459")
+_PIO2_1 = _split(_PI / 2)
+_PIO2_2 = _split(_PI / 2 - Fraction(_PIO2_1))
+_PIO2_3 = float(_PI / 2 - Fraction(_PIO2_1) - Fraction(_PIO2_2))
+_TWO_OVER_PI = float(2 / _PI)
+# Taylor coefficients: sin r = r + r^3 (S[0] + r^2 S[1] + ...), cos r = 1 + r^2 (C[0] + ...).
+# Truncation on |r| <= pi/4: r^19/19! < 1e-19 and r^20/20! < 4e-21, far below an ulp.
+_S = tuple((-1) ** n / math.factorial(2 * n + 1) for n in range(1, 9))
+_C = tuple((-1) ** n / math.factorial(2 * n) for n in range(1, 10))
+
+
+def _horner(coefs, z):
+    acc = coefs[-1]
+    for c in coefs[-2::-1]:
+        acc = acc * z + c
+    return acc
+
+
+@jax.custom_jvp
+def sincos(x):
+    """``(sin x, cos x)`` elementwise (x in rad)."""
+    x = jnp.asarray(x)
+    if x.dtype != jnp.float64:
+        return jnp.sin(x), jnp.cos(x)
+    # lax primitives throughout: this is traced at every evaluation of the model
+    k = lax.round(x * _TWO_OVER_PI, lax.RoundingMethod.TO_NEAREST_EVEN)
+    r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
+    r2 = r * r
+    s = r + r * r2 * _horner(_S, r2)
+    c = 1.0 + r2 * _horner(_C, r2)
+    # quadrant k mod 4 in floating point (exact for |k| < 2**53); a non-finite x
+    # gives NaN for r, so for s, c and whichever branch is taken
+    q = k - 4.0 * lax.floor(k * 0.25)
+    q0, q1, q2 = lax.eq(q, 0.0 * q), lax.eq(q, 1.0 + 0.0 * q), lax.eq(q, 2.0 + 0.0 * q)
+    ns, nc = lax.neg(s), lax.neg(c)
+    sin = lax.select(q0, s, lax.select(q1, c, lax.select(q2, ns, nc)))
+    cos = lax.select(q0, c, lax.select(q1, ns, lax.select(q2, nc, s)))
+    return sin, cos
+
+
+@sincos.defjvp
+def _sincos_jvp(primals, tangents):
+    (x,), (t,) = primals, tangents
+    s, c = sincos(x)
+    return (s, c), (c * t, -s * t)
