@@ -1,8 +1,10 @@
 """Lyapunov certificates that let a sweep retire converged runs early.
 
-For the closed loop ``xi' = F(xi)`` (plant + controller state) linearized at
-its equilibrium, ``A_cl`` Hurwitz, the quadratic ``V(d) = d^T P d`` with
-``A_cl^T P + P A_cl + I = 0`` decreases near the equilibrium. A level ``c`` is
+The sweep simulates the closed loop ``xi' = F(xi)`` (plant + controller state)
+with RK4 at step ``dt``: a step map ``xi -> S(xi)``. Linearized at the
+equilibrium (central differences of ``S``, ``A_d``, stable with a margin), the
+quadratic ``V(d) = d^T P d`` with ``A_d^T P A_d - P + dt I = 0`` (the discrete
+form of ``A^T P + P A + I = 0``) decreases near the equilibrium. A level ``c`` is
 accepted when
 
 1. the ellipsoid ``{V <= c}`` lies inside the tolerance band: its largest
@@ -28,9 +30,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
+from jax.sharding import Mesh, PartitionSpec
 
-from jaxacrobot.control.controllers import closed_loop
-from jaxacrobot.sim.integrate import rk4_step
+from jaxacrobot.roa.sweep import _DEFAULT_SLOTS, step_batch
 
 __all__ = ["Certificate", "certify"]
 
@@ -51,25 +53,34 @@ class Certificate(NamedTuple):
     samples: int
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1))
-def _probe(plant, n_plant, params, controller, xi_eq, P, d, dt):
-    """``F(xi_eq)``, its Jacobian ``A``, and ``V(step(xi_eq + d) - xi_eq) / V(d)`` per sample.
+@functools.lru_cache(maxsize=64)
+def _probe(plant, n_plant, lanes, n_dev):
+    """The program ``(params, controller, xi_eq, P, d, dt) -> (d_next, V(d_next) / V(d))``.
 
-    One compiled program serves the linearization (first call, any ``P``) and every
-    level's check (compilation dominates the certificate's cost).
+    The sweep's step map at ``xi_eq + d``: ``d`` (k * lanes * n_dev, n) is stepped
+    ``lanes`` rows at a time with :func:`jaxacrobot.roa.sweep.step_batch`, the very step
+    of the sweep, sharded over the sweep's mesh of ``n_dev`` devices, so that the sweep
+    reuses this trace. One compiled program serves the linearization (central
+    differences, first call) and every level's check.
     """
-    F = closed_loop(lambda x, u: plant(params, x, u), controller, n_plant)
-    n = d.shape[1]
 
-    def field(comps, _):
-        f = F(jnp.stack(comps))
-        return tuple(f[i] for i in range(n))
+    def probe(params, controller, xi_eq, P, d, dt):
+        n = d.shape[1]
 
-    # the sweep's step map, in the sweep's layout (one array per state component)
-    step = jax.vmap(lambda comps: rk4_step(field, comps, None, dt))
-    d_next = jnp.stack(step(tuple(xi_eq[i] + d[:, i] for i in range(n))), axis=1) - xi_eq
-    V = lambda dd: jnp.einsum("bi,ij,bj->b", dd, P, dd)
-    return F(xi_eq), jax.jacfwd(F)(xi_eq), V(d_next) / V(d)
+        def one(dc):
+            comps = tuple(xi_eq[i] + dc[:, i] for i in range(n))
+            return jnp.stack(step_batch(plant, n_plant, params, controller, comps, dt), axis=1)
+
+        d_next = jax.lax.map(one, d.reshape(-1, lanes, n)).reshape(d.shape) - xi_eq
+        V = lambda dd: jnp.einsum("bi,ij,bj->b", dd, P, dd)
+        return d_next, V(d_next) / V(d)
+
+    if n_dev == 1:
+        return jax.jit(probe)
+    mesh = Mesh(np.array(jax.devices()[:n_dev]), ("ic",))
+    rep, ic = PartitionSpec(), PartitionSpec("ic")
+    return jax.jit(jax.shard_map(probe, mesh=mesh, in_specs=(rep, rep, rep, rep, ic, rep), out_specs=(ic, ic),
+                                 check_vma=False))
 
 
 def certify(
@@ -111,24 +122,40 @@ def certify(
         xi_eq = np.concatenate([x_eq, np.zeros(controller.state_size)])
     xi_eq = np.asarray(xi_eq, dtype=float)
     n = xi_eq.shape[0]
-    d_shape = ((directions + 2) * len(shells), n)
-    # linearize (the ratios of this first call are not used)
-    # numpy arguments: eager jnp constructors would each compile a program
-    f_eq, A, _ = _probe(plant, n_plant, params, controller, xi_eq, np.eye(n), np.ones(d_shape), dt)
-    f_eq, A = np.asarray(f_eq), np.asarray(A)
-    # the small dense linear algebra runs in numpy/scipy (no gradients are needed here)
-    if not (np.all(np.isfinite(A)) and np.all(np.abs(f_eq) < 1e-8 * (1 + np.max(np.abs(A))))):
+    lanes = _DEFAULT_SLOTS
+    # shard like a default sweep (all devices of a single process)
+    n_dev = len(jax.devices()) if jax.process_count() == 1 else 1
+    rows = (directions + 2) * len(shells)
+    padded = -(-max(rows, 2 * n + 1) // (lanes * n_dev)) * lanes * n_dev
+    program = _probe(plant, n_plant, lanes, n_dev)
+    dt_arg = jnp.asarray(dt)  # as the sweep passes it (the shared trace needs equal types)
+
+    def probe(d, P):
+        # numpy arguments: eager jnp constructors would each compile a program
+        d = np.concatenate([d, np.repeat(d[:1], padded - d.shape[0], axis=0)])
+        d_next, ratios = program(params, controller, xi_eq, P, d, dt_arg)
+        return np.asarray(d_next), np.asarray(ratios)
+
+    # linearize the step map by central differences (its ratios are not used): one
+    # compiled program for everything, where a jacfwd would add its own compilation
+    h = 1e-5 * (1.0 + np.abs(xi_eq))
+    fd = np.concatenate([np.zeros((1, n)), np.diag(h), -np.diag(h)])
+    d_next, _ = probe(fd, np.eye(n))
+    A_d = (d_next[1:n + 1] - d_next[n + 1:2 * n + 1]).T / (2 * h)
+    if not (np.all(np.isfinite(A_d)) and np.all(np.abs(d_next[0]) < 1e-8 * (dt + np.max(np.abs(A_d - np.eye(n)))))):
         return None  # not an equilibrium of the closed loop
-    eig = np.linalg.eigvals(A)
-    # exponentially stable with a margin: a neutral mode (e.g. the pneumatic plant's
-    # conserved air mass, eigenvalue ~1e-15) admits no strictly decreasing quadratic V
-    if not np.max(eig.real) < -1e-9 * (1.0 + np.max(np.abs(eig))):
+    # exponentially stable with a margin (in continuous-time rates log(eig)/dt): a
+    # neutral mode (e.g. the pneumatic plant's conserved air mass, eigenvalue ~1e-15)
+    # admits no strictly decreasing quadratic V
+    rates = np.log(np.linalg.eigvals(A_d).astype(complex)) / dt
+    if not np.max(rates.real) < -1e-9 * (1.0 + np.max(np.abs(rates))):
         return None
-    P_np = scipy.linalg.solve_continuous_lyapunov(A.T, -np.eye(n))  # A^T P + P A + I = 0
+    # discrete Lyapunov equation of the step map: A_d^T P A_d - P + dt I = 0, so that
+    # V(step(d)) - V(d) ~ -dt |d|^2 (the continuous A^T P + P A + I = 0 to first order in dt)
+    P_np = scipy.linalg.solve_discrete_lyapunov(A_d.T, dt * np.eye(n))
     P_np = 0.5 * (P_np + P_np.T)
     if not np.all(np.isfinite(P_np)) or np.linalg.eigvalsh(P_np).min() <= 0:
         return None
-    P = P_np
     tol = math.radians(tolerance_deg)
     level = tol**2 / np.linalg.inv(P_np)[0, 0]
     # required decrease per step: half the linear rate V' <= -|d|^2 <= -V / lmax(P)
@@ -142,8 +169,8 @@ def certify(
     w = np.concatenate([w, e0[None], -e0[None]])
     for _ in range(40):
         d = np.concatenate([w * math.sqrt(level * s) for s in shells])
-        ratios = np.asarray(_probe(plant, n_plant, params, controller, xi_eq, P, d, dt)[2])
+        ratios = probe(d, P_np)[1][:rows]
         if np.all(np.isfinite(ratios)) and np.all(ratios <= ratio_max):
-            return Certificate(P_np, 0.5 * level, np.asarray(xi_eq), int(d.shape[0]))
+            return Certificate(P_np, 0.5 * level, np.asarray(xi_eq), rows)
         level *= 0.5
     return None

@@ -49,7 +49,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxacrobot.control.controllers import closed_loop
 from jaxacrobot.sim.integrate import rk4_step
 
-__all__ = ["Criteria", "SweepResult", "sweep", "STATUS"]
+__all__ = ["Criteria", "SweepResult", "sweep", "step_batch", "STATUS"]
 
 # Outcome codes stored per initial condition.
 _PENDING, _CONVERGED, _DIVERGED, _NOT_CONVERGED, _CERTIFIED = 0, 1, 2, 3, 4
@@ -120,23 +120,42 @@ def _report(shard, done, total):
         _progress_sink(int(shard), int(done), int(total))
 
 
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def step_batch(plant, n_plant, params, controller, comps, dt):
+    """One RK4 step of the closed loop (plant + controller) for a batch, the sweep's step map.
+
+    Structure of arrays: ``comps`` is a tuple with one (B,) array per closed-loop state
+    component; plants and controllers are written for one state and vmapped over the
+    batch, and the RK4 stages combine components directly, so a step compiles to a
+    few fused loops. Jitted so that its trace is shared by the sweep and the
+    certificate (inside their programs it is inlined).
+
+    Args:
+        plant: ``plant(params, x, u) -> xdot`` (static).
+        n_plant: plant states at the front of the closed-loop state (static).
+        params: plant parameters.
+        controller: the controller.
+        comps: tuple of (B,) arrays, the closed-loop state components.
+        dt: RK4 step (s).
+    """
+    F = closed_loop(lambda x, u: plant(params, x, u), controller, n_plant)
+    n_xi = len(comps)
+
+    def field(c, _):
+        d = F(jnp.stack(c))
+        return tuple(d[i] for i in range(n_xi))
+
+    return jax.vmap(lambda c: rk4_step(field, c, None, dt))(tuple(comps))
+
+
 def _queue_sweep(plant, n_plant, steps, chunk, slots, budgets, report, sharded, params, controller, x0s, xi_eq, P,
                  level, q1_star, dt, tol, lim):
     """Run one device's work queue. Returns (status int8 (N,), decided_step int32 (N,))."""
     n_ic = x0s.shape[0]
-    F = closed_loop(lambda x, u: plant(params, x, u), controller, n_plant)
     xi0 = jnp.concatenate([x0s, jax.vmap(controller.initial_state)(x0s)], axis=1)
     n_xi = xi0.shape[1]
     never = jnp.iinfo(jnp.int32).max
-
-    def field(comps, _):
-        d = F(jnp.stack(comps))
-        return tuple(d[i] for i in range(n_xi))
-
-    # structure of arrays, one (slots,) array per state component: plants and
-    # controllers are written for one state and vmapped over the slots, and the RK4
-    # stages combine components directly, so a step compiles to a few fused loops
-    step_all = jax.vmap(lambda comps: rk4_step(field, comps, None, dt))
+    step_all = lambda comps: step_batch(plant, n_plant, params, controller, comps, dt)
 
     def advance(carry, k):
         xi, first, base = carry
