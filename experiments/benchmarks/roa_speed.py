@@ -134,6 +134,8 @@ def main() -> None:
             "fine_ic_steps_per_s": round(float(np.sum(np.round(res_f.decided_s / dt))) / fine_s),
         })
     out.update({
+        # a persistent compilation cache would make cold_s a cache load, not a compile
+        "compilation_cache": os.environ.get("JAX_COMPILATION_CACHE_DIR") or jax.config.jax_compilation_cache_dir,
         "backend": jax.default_backend(),
         "device_kind": jax.devices()[0].device_kind,
         "cpu_count": os.cpu_count(),
