@@ -112,6 +112,34 @@ def test_suspended_runs_resume_exactly(monkeypatch):
     np.testing.assert_array_equal(many.decided_s, ref.decided_s)
 
 
+def test_float32_sweep_resumes_suspended_runs():
+    # without jax_enable_x64 the queue's rows are float32: the step counters and the
+    # "never beyond the limit" mark must survive a suspension (4 s = passes of 400, 2000 steps)
+    code = (
+        "import numpy as np, jax, jax.numpy as jnp\n"
+        "from jaxacrobot import model\n"
+        "from jaxacrobot.control.controllers import StateFeedback\n"
+        "from jaxacrobot.roa import Criteria, sweep\n"
+        "assert not jax.config.jax_enable_x64\n"
+        "p = model.spong(); x, u = model.upright(p)\n"
+        "c = StateFeedback(jnp.asarray([-242.52, -96.33, -104.59, -49.05]), x, u)\n"
+        "x0 = np.asarray(x) + np.array([[0.0, 0, 0, 0], [0.02, 0, 0, 0], [0, 0.02, 0, 0], [2.0, 0, 0, 0]])\n"
+        "r = sweep(model.dynamics, p, c, x0, dt=0.002, criteria=Criteria(4.0, 5.0, 720.0))\n"
+        "assert r.converged.tolist() == [True, True, True, False], r\n"
+        "assert r.diverged.tolist() == [False, False, False, True], r\n"
+        "assert np.allclose(r.decided_s[:3], 4.0), r\n"
+        "try:\n"
+        "    sweep(model.dynamics, p, c, x0, dt=1e-6, criteria=Criteria(20.0, 5.0, 720.0))\n"
+        "    raise SystemExit('no error for 2e7 float32 steps')\n"
+        "except ValueError as e:\n"
+        "    assert str(e).startswith('dt:'), e\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+
+
 def test_certify_rejects_a_neutral_mode():
     # a decoupled integrator (eigenvalue 0, like the pneumatic plant's conserved air
     # mass) admits no strictly decreasing quadratic Lyapunov function

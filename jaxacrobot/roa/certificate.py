@@ -147,8 +147,10 @@ def certify(
     # exponentially stable with a margin (in continuous-time rates log(eig)/dt): a
     # neutral mode (e.g. the pneumatic plant's conserved air mass, eigenvalue ~1e-15)
     # admits no strictly decreasing quadratic V
-    rates = np.log(np.linalg.eigvals(A_d).astype(complex)) / dt
-    if not np.max(rates.real) < -1e-9 * (1.0 + np.max(np.abs(rates))):
+    with np.errstate(divide="ignore"):  # an eigenvalue 0 of A_d is a rate of -inf
+        rates = np.log(np.linalg.eigvals(A_d).astype(complex)) / dt
+    finite = np.abs(rates[np.isfinite(rates)])
+    if not np.max(rates.real) < -1e-9 * (1.0 + (finite.max() if finite.size else 0.0)):
         return None
     # discrete Lyapunov equation of the step map: A_d^T P A_d - P + dt I = 0, so that
     # V(step(d)) - V(d) ~ -dt |d|^2 (the continuous A^T P + P A + I = 0 to first order in dt)

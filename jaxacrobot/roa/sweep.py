@@ -191,9 +191,11 @@ def _queue_sweep(plant, n_plant, steps, chunk, slots, budgets, report, sharded, 
         target = jnp.where(retired, idx, n_ic)  # out of range -> dropped
         status = status.at[target].set(code, mode="drop")
         decided = decided.at[target].set(jnp.minimum(first, count), mode="drop")
-        # the queue packs each run's state, step count and first step beyond the
-        # limit in one float64 row (the integers are exact), one scatter and one gather
-        rows = jnp.stack(xi + (count.astype(xi[0].dtype), first.astype(xi[0].dtype)), axis=1)
+        # the queue packs each run's state, step count and first step beyond the limit
+        # (-1 for never) in one float row, one scatter and one gather; the integers are
+        # exact (sweep() checks the step count fits the float type's mantissa)
+        rows = jnp.stack(xi + (count.astype(xi[0].dtype), jnp.where(first == never, -1, first).astype(xi[0].dtype)),
+                         axis=1)
         queue = queue.at[jnp.where(suspended, idx, n_ic)].set(rows, mode="drop")
         # refill freed slots with the next pending runs of this pass
         free = retired | suspended
@@ -220,7 +222,7 @@ def _queue_sweep(plant, n_plant, steps, chunk, slots, budgets, report, sharded, 
         state = jax.lax.while_loop(lambda st: jnp.any(st[3] < n_ic), body, state)
         return state[5], state[6], state[7]
 
-    queue = jnp.concatenate([xi0, jnp.zeros((n_ic, 1)), jnp.full((n_ic, 1), float(never))], axis=1)
+    queue = jnp.concatenate([xi0, jnp.zeros((n_ic, 1), xi0.dtype), jnp.full((n_ic, 1), -1, xi0.dtype)], axis=1)
     carry = (queue, jnp.zeros(n_ic, jnp.int8), jnp.zeros(n_ic, jnp.int32))
     _, status, decided = jax.lax.fori_loop(0, len(budgets), run_pass, carry)
     return status, decided
@@ -228,8 +230,10 @@ def _queue_sweep(plant, n_plant, steps, chunk, slots, budgets, report, sharded, 
 
 def _unpack(rows, n_xi):
     """Queue rows (slots, n_xi + 2) -> (state components, step count, first step beyond the limit)."""
+    first = rows[:, n_xi + 1]
+    never = jnp.iinfo(jnp.int32).max
     return (tuple(rows[:, i] for i in range(n_xi)), rows[:, n_xi].astype(jnp.int32),
-            rows[:, n_xi + 1].astype(jnp.int32))
+            jnp.where(first < 0, never, first.astype(jnp.int32)))
 
 
 def _budgets(steps: int, chunk: int) -> tuple[int, ...]:
@@ -316,6 +320,10 @@ def sweep(
     if abs(steps * dt - criteria.horizon_s) > 1e-9 * criteria.horizon_s:
         raise ValueError(f"dt: the horizon {criteria.horizon_s:g} s is not a whole number of steps of {dt:g} s")
 
+    float_type = jax.dtypes.canonicalize_dtype(np.float64)  # float32 unless jax_enable_x64
+    if steps >= 2 ** (np.finfo(float_type).nmant + 1):
+        raise ValueError(f"dt: {steps} steps exceed what a {float_type} queue can count exactly "
+                         "(enable jax_enable_x64)")
     chunk = max(k for k in range(1, max(1, int(chunk)) + 1) if steps % k == 0)
     per_dev = -(-n_ic // n_dev)
     if slots is None:
