@@ -159,8 +159,8 @@ def input_map() -> Array:
 def dynamics(p: AcrobotParams, x: State, tau: Scalar) -> State:
     """State derivative of the 4-state model.
 
-    Batches may ride along trailing axes (structure of arrays, the fast layout
-    for sweeps): ``x`` of shape (4, *batch) with ``tau`` of shape ``batch``.
+    Batches may ride along trailing axes (structure of arrays, as in the tuning
+    surrogate): ``x`` of shape (4, *batch) with ``tau`` of shape ``batch``.
 
     Args:
         p: parameters.
