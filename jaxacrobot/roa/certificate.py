@@ -30,9 +30,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
-from jax.sharding import Mesh, PartitionSpec
+from jax.sharding import PartitionSpec
 
-from jaxacrobot.roa.sweep import _DEFAULT_SLOTS, step_batch
+from jaxacrobot.roa.sweep import _DEFAULT_SLOTS, device_mesh, step_batch
 
 __all__ = ["Certificate", "certify"]
 
@@ -77,7 +77,7 @@ def _probe(plant, n_plant, lanes, n_dev):
 
     if n_dev == 1:
         return jax.jit(probe)
-    mesh = Mesh(np.array(jax.devices()[:n_dev]), ("ic",))
+    mesh = device_mesh(n_dev)
     rep, ic = PartitionSpec(), PartitionSpec("ic")
     return jax.jit(jax.shard_map(probe, mesh=mesh, in_specs=(rep, rep, rep, rep, ic, rep), out_specs=(ic, ic),
                                  check_vma=False))
@@ -156,12 +156,15 @@ def certify(
     # V(step(d)) - V(d) ~ -dt |d|^2 (the continuous A^T P + P A + I = 0 to first order in dt)
     P_np = scipy.linalg.solve_discrete_lyapunov(A_d.T, dt * np.eye(n))
     P_np = 0.5 * (P_np + P_np.T)
-    if not np.all(np.isfinite(P_np)) or np.linalg.eigvalsh(P_np).min() <= 0:
+    if not np.all(np.isfinite(P_np)):
+        return None
+    eig_P = np.linalg.eigvalsh(P_np)
+    if eig_P.min() <= 0:
         return None
     tol = math.radians(tolerance_deg)
     level = tol**2 / np.linalg.inv(P_np)[0, 0]
     # required decrease per step: half the linear rate V' <= -|d|^2 <= -V / lmax(P)
-    ratio_max = 1.0 - 0.5 * dt / np.linalg.eigvalsh(P_np).max()
+    ratio_max = 1.0 - 0.5 * dt / eig_P.max()
     rng = np.random.default_rng(seed)
     w = rng.standard_normal((directions, n))
     w /= np.sqrt(np.einsum("bi,ij,bj->b", w, P_np, w))[:, None]  # unit V

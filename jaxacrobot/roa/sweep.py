@@ -49,10 +49,12 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxacrobot.control.controllers import closed_loop
 from jaxacrobot.sim.integrate import rk4_step
 
-__all__ = ["Criteria", "SweepResult", "sweep", "step_batch", "STATUS"]
+__all__ = ["Criteria", "SweepResult", "sweep", "step_batch", "device_mesh", "STATUS"]
 
 # Outcome codes stored per initial condition.
 _PENDING, _CONVERGED, _DIVERGED, _NOT_CONVERGED, _CERTIFIED = 0, 1, 2, 3, 4
+# "first step beyond the limit" of a run that never went beyond it
+_NEVER = int(np.iinfo(np.int32).max)
 STATUS = {
     _CONVERGED: "converged at the horizon",
     _DIVERGED: "diverged",
@@ -154,15 +156,18 @@ def _queue_sweep(plant, n_plant, steps, chunk, slots, budgets, report, sharded, 
     n_ic = x0s.shape[0]
     xi0 = jnp.concatenate([x0s, jax.vmap(controller.initial_state)(x0s)], axis=1)
     n_xi = xi0.shape[1]
-    never = jnp.iinfo(jnp.int32).max
     step_all = lambda comps: step_batch(plant, n_plant, params, controller, comps, dt)
+
+    def queued(order, pos, n_pending):
+        # the run at position pos of this pass's pending list, or n_ic (none) past its end
+        return jnp.where(pos < n_pending, order[jnp.minimum(pos, n_ic - 1)], n_ic)
 
     def advance(carry, k):
         xi, first, base = carry
         xi = step_all(xi)
         # "beyond the limit at any step": NaN compares False, so test the complement
         out = ~(jnp.abs(xi[0] - q1_star) <= lim)
-        first = jnp.where((first == never) & out, base + k + 1, first)
+        first = jnp.where((first == _NEVER) & out, base + k + 1, first)
         return (xi, first, base), None
 
     # The queue holds every initial condition's current state, its step count and the
@@ -179,7 +184,7 @@ def _queue_sweep(plant, n_plant, steps, chunk, slots, budgets, report, sharded, 
         d = jnp.stack(xi) - xi_eq[:, None]
         inside = jnp.einsum("ib,ij,jb->b", d, P, d) <= level
         finite = functools.reduce(jnp.logical_and, [jnp.isfinite(c) for c in xi])
-        diverged = (first != never) | ~finite
+        diverged = (first != _NEVER) | ~finite
         at_end = count >= steps
         ok_end = jnp.abs(xi[0] - q1_star) <= tol
         code = jnp.where(diverged, _DIVERGED,
@@ -194,13 +199,13 @@ def _queue_sweep(plant, n_plant, steps, chunk, slots, budgets, report, sharded, 
         # the queue packs each run's state, step count and first step beyond the limit
         # (-1 for never) in one float row, one scatter and one gather; the integers are
         # exact (sweep() checks the step count fits the float type's mantissa)
-        rows = jnp.stack(xi + (count.astype(xi[0].dtype), jnp.where(first == never, -1, first).astype(xi[0].dtype)),
+        rows = jnp.stack(xi + (count.astype(xi[0].dtype), jnp.where(first == _NEVER, -1, first).astype(xi[0].dtype)),
                          axis=1)
         queue = queue.at[jnp.where(suspended, idx, n_ic)].set(rows, mode="drop")
         # refill freed slots with the next pending runs of this pass
         free = retired | suspended
         pos = ptr + jnp.cumsum(free, dtype=jnp.int32) - 1
-        idx = jnp.where(free, jnp.where(pos < n_pending, order[jnp.minimum(pos, n_ic - 1)], n_ic), idx)
+        idx = jnp.where(free, queued(order, pos, n_pending), idx)
         ptr = ptr + jnp.sum(free, dtype=jnp.int32)
         rows = jnp.where(free[:, None], queue[jnp.minimum(idx, n_ic - 1)], rows)
         xi, count, first = _unpack(rows, n_xi)
@@ -216,7 +221,7 @@ def _queue_sweep(plant, n_plant, steps, chunk, slots, budgets, report, sharded, 
         n_pending = jnp.sum(pending, dtype=jnp.int32)
         budget = jnp.asarray(budgets, jnp.int32)[k]
         pos = jnp.arange(slots, dtype=jnp.int32)
-        idx = jnp.where(pos < n_pending, order[jnp.minimum(pos, n_ic - 1)], n_ic)
+        idx = queued(order, pos, n_pending)
         xi, count, first = _unpack(queue[jnp.minimum(idx, n_ic - 1)], n_xi)
         state = (xi, count, first, idx, jnp.int32(slots), queue, status, decided, order, n_pending, budget)
         state = jax.lax.while_loop(lambda st: jnp.any(st[3] < n_ic), body, state)
@@ -231,9 +236,8 @@ def _queue_sweep(plant, n_plant, steps, chunk, slots, budgets, report, sharded, 
 def _unpack(rows, n_xi):
     """Queue rows (slots, n_xi + 2) -> (state components, step count, first step beyond the limit)."""
     first = rows[:, n_xi + 1]
-    never = jnp.iinfo(jnp.int32).max
     return (tuple(rows[:, i] for i in range(n_xi)), rows[:, n_xi].astype(jnp.int32),
-            jnp.where(first < 0, never, first.astype(jnp.int32)))
+            jnp.where(first < 0, _NEVER, first.astype(jnp.int32)))
 
 
 def _budgets(steps: int, chunk: int) -> tuple[int, ...]:
@@ -246,12 +250,21 @@ def _budgets(steps: int, chunk: int) -> tuple[int, ...]:
     return tuple(out) + (steps,)
 
 
+def device_mesh(n_dev: int) -> Mesh:
+    """The 1-D mesh ``("ic",)`` over the first ``n_dev`` devices that sweeps shard over.
+
+    Everything sharded like a sweep builds its mesh here (the certificate's probe shares
+    the sweep's traced step only under an equal mesh).
+    """
+    return Mesh(np.array(jax.devices()[:n_dev]), ("ic",))
+
+
 @functools.lru_cache(maxsize=64)
 def _compiled(plant, n_plant, steps, chunk, slots, budgets, n_dev, report):
     fn = functools.partial(_queue_sweep, plant, n_plant, steps, chunk, slots, budgets, report, n_dev > 1)
     if n_dev == 1:
         return jax.jit(fn)
-    mesh = Mesh(np.array(jax.devices()[:n_dev]), ("ic",))
+    mesh = device_mesh(n_dev)
     ic, rep = PartitionSpec("ic"), PartitionSpec()
     sharded = jax.shard_map(
         fn, mesh=mesh,
@@ -382,7 +395,7 @@ def _plant_eq(x0s, x_eq_measured):
 def _shard(x, n_dev):
     if n_dev == 1:
         return jnp.asarray(x)
-    mesh = Mesh(np.array(jax.devices()[:n_dev]), ("ic",))
+    mesh = device_mesh(n_dev)
     sharding = NamedSharding(mesh, PartitionSpec("ic"))
     # make_array_from_callback also works across hosts under jax.distributed:
     # each process fills only the shards it can address.

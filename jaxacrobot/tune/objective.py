@@ -31,9 +31,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, PartitionSpec
+from jax.sharding import PartitionSpec
 
 from jaxacrobot._types import Array
+from jaxacrobot.roa.sweep import device_mesh
 from jaxacrobot.tune.plant import PlantParams, plants
 from jaxacrobot.tune.surrogate import Margins, SurrogateSpec, hard_fraction, margins
 
@@ -202,7 +203,7 @@ def sharded_margins(problem: Problem, params: PlantParams, controller, temperatu
         return run(params, controller, temperature, x0s)
     pad = (-n) % n_dev
     x0s = jnp.concatenate([x0s, jnp.tile(x0s[:1], (pad, 1))], axis=0)
-    mesh = Mesh(np.array(jax.devices()[:n_dev]), ("ic",))
+    mesh = device_mesh(n_dev)
     rep, ic = PartitionSpec(), PartitionSpec("ic")
     out = jax.shard_map(run, mesh=mesh, in_specs=(rep, rep, rep, ic), out_specs=ic, check_vma=False)(
         params, controller, temperature, x0s)
