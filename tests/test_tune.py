@@ -57,6 +57,16 @@ def _wheel_problem():
                    _small_grid(p), SurrogateSpec(0.02, 1.0, 10))
 
 
+def _central_differences(f, theta, T, lam, h):
+    """d loss / d theta[name] by central differences of the evaluation ``f``, per parameter."""
+    out = {}
+    for name in theta:
+        up = dict(theta, **{name: theta[name] + h})
+        dn = dict(theta, **{name: theta[name] - h})
+        out[name] = (float(f(up, T, lam).loss) - float(f(dn, T, lam).loss)) / (2 * h)
+    return out
+
+
 def test_surrogate_gradient_matches_central_differences():
     # Smooth regime: runs that come to rest in 1 s, temperature 5, the smooth torque
     # saturation active, Q, R and r tuned at once, both constraints' multipliers non-zero.
@@ -70,13 +80,9 @@ def test_surrogate_gradient_matches_central_differences():
     ev, g_fwd = value_and_grad_fn(prob, "forward")(theta, T, lam)
     _, g_rev = value_and_grad_fn(prob, "reverse")(theta, T, lam)
     assert 0 < float(ev.soft) < 1 and float(ev.diverged) == 0
-    h = 1e-5
     scale = max(abs(float(g_fwd[k])) for k in theta)
     assert scale > 1e-3
-    for name in theta:
-        up = dict(theta, **{name: theta[name] + h})
-        dn = dict(theta, **{name: theta[name] - h})
-        fd = (float(f(up, T, lam).loss) - float(f(dn, T, lam).loss)) / (2 * h)
+    for name, fd in _central_differences(f, theta, T, lam, h=1e-5).items():
         assert abs(float(g_fwd[name]) - fd) <= 1e-6 * scale, (name, float(g_fwd[name]), fd)
         assert abs(float(g_rev[name]) - float(g_fwd[name])) <= 1e-9 * scale, name
 
@@ -372,13 +378,9 @@ def test_hinf_surrogate_gradient_matches_central_differences():
     f = evaluate_fn(prob)
     ev, g = value_and_grad_fn(prob, "forward")(theta, T, lam)
     assert bool(ev.ok) and 0 < float(ev.soft) < 1 and float(ev.diverged) == 0
-    h = 1e-5
     scale = max(abs(float(g[k])) for k in theta)
     assert scale > 1e-4
-    for name in theta:
-        up = dict(theta, **{name: theta[name] + h})
-        dn = dict(theta, **{name: theta[name] - h})
-        fd = (float(f(up, T, lam).loss) - float(f(dn, T, lam).loss)) / (2 * h)
+    for name, fd in _central_differences(f, theta, T, lam, h=1e-5).items():
         assert abs(float(g[name]) - fd) <= 1e-5 * scale, (name, float(g[name]), fd)
 
 
@@ -388,8 +390,6 @@ def test_hinf_no_nan_on_unstable_and_failed_designs():
     # the synthesis fails (ok False, NaN-filled under jit) and the zero controller stands in.
     # Large offsets (+-90 deg) over 4 s: runs fall and spin out. Loss, evaluation and gradient
     # stay finite.
-    from jaxacrobot.tune.experiment import closed_loop_poles  # noqa: F401 (import check)
-
     for fh, gamma in ((5.0, 1.9), (2.0, 1.0)):
         prob = _hinf_problem(fh=fh, gamma=gamma, span=90, step=90, dt=0.005, horizon=4.0, chunk=50)
         theta = {k: np.asarray(v) for k, v in prob.parametrization.init().items()}
