@@ -8,6 +8,7 @@ problem; no traceback reaches the user.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import sys
@@ -17,6 +18,15 @@ __all__ = ["main", "UsageError"]
 
 class UsageError(Exception):
     """A user-facing input error: printed as one line, exit status 2."""
+
+
+@contextlib.contextmanager
+def _usage_errors(*errors):
+    """Turn the given exceptions (bad input found by the library) into a UsageError."""
+    try:
+        yield
+    except errors as err:
+        raise UsageError(str(err)) from None
 
 
 class _Parser(argparse.ArgumentParser):
@@ -240,10 +250,8 @@ def _write_outputs(out_dir, files: dict) -> None:
 def _load_config(path):
     from jaxacrobot.config import ConfigError, load_roa_config
 
-    try:
+    with _usage_errors(ConfigError):
         return load_roa_config(path)
-    except ConfigError as err:
-        raise UsageError(str(err)) from None
 
 
 def _run_one(cfg, out_dir, label: str) -> dict:
@@ -252,9 +260,8 @@ def _run_one(cfg, out_dir, label: str) -> dict:
 
     bar = _Progress(label)
     try:
-        doc = run_roa(cfg, progress=bar)
-    except ValueError as err:  # e.g. no stabilizing design at this set point
-        raise UsageError(str(err)) from None
+        with _usage_errors(ValueError):  # e.g. no stabilizing design at this set point
+            doc = run_roa(cfg, progress=bar)
     finally:
         bar.close()
     _write_outputs(out_dir, {
@@ -284,10 +291,8 @@ def _cmd_response(args) -> int:
 
     _setup_jax()
     cfg = _load_config(args.config)
-    try:
+    with _usage_errors(ValueError):
         doc = push_response(cfg, push_q1dot=args.push, duration_s=args.duration)
-    except ValueError as err:
-        raise UsageError(str(err)) from None
     _write_outputs(args.out, {
         "response.json": (json.dumps(doc) + "\n").encode(),
         "response.png": lambda path: plot_response(doc, path),
@@ -304,10 +309,8 @@ def _cmd_tune(args) -> int:
     _setup_jax()
     from jaxacrobot import tune
 
-    try:
+    with _usage_errors(ConfigError):
         doc = tune.main(args.config, args.out)
-    except ConfigError as err:
-        raise UsageError(str(err)) from None
     before, after = doc.get("count_before"), doc.get("count_after")
     print(f"tune {args.config}: exact count {before} -> {after} of {doc.get('total')} -> {args.out}")
     return 0
@@ -319,14 +322,10 @@ def _cmd_synth(args) -> int:
     _setup_jax()
     from jaxacrobot.synth import load_synth_config, run_synth
 
-    try:
+    with _usage_errors(ConfigError):
         cfg = load_synth_config(args.config)
-    except ConfigError as err:
-        raise UsageError(str(err)) from None
-    try:
+    with _usage_errors(ValueError):
         summary, files = run_synth(cfg, log=lambda s: print(s, flush=True), progress_factory=_Progress)
-    except ValueError as err:
-        raise UsageError(str(err)) from None
     _write_outputs(args.out, files)
     print(f"synth {cfg.name or args.config}: gamma {summary['gamma']:.4g}, {len(summary['maps'])} maps -> {args.out}")
     return 0
@@ -380,7 +379,7 @@ def _cmd_export(args) -> int:
     out = Path(args.out)
     if out.is_dir():
         raise UsageError(f"--out: {out} is a directory; name the artifact file")
-    try:
+    with _usage_errors(ValueError):
         if src.suffix == ".json":
             try:
                 result = json.loads(src.read_text())
@@ -398,8 +397,6 @@ def _cmd_export(args) -> int:
             cfg = _load_config(src)
             doc = export_from_config(cfg, dt=args.dt, method=args.method)
             label = cfg.name or str(src)
-    except ValueError as err:
-        raise UsageError(str(err)) from None
     out.parent.mkdir(parents=True, exist_ok=True)
     digest = write_artifact(doc, out)
     print(f"{label}: {doc['controller']['kind']} ({doc['actuator']['mode']}), "
@@ -418,10 +415,8 @@ def _cmd_emulate(args) -> int:
     from jaxacrobot.emulator.server import serve_udp
 
     _setup_jax()
-    try:
+    with _usage_errors(ConfigError):
         cfg = load_emulator_config(args.config)
-    except ConfigError as err:
-        raise UsageError(str(err)) from None
     over = {k: v for k, v in (("port", args.port), ("runtime_port", args.peer_port),
                               ("duration_s", args.duration)) if v is not None}
     cfg = dc.replace(cfg, **over)
@@ -437,11 +432,9 @@ def _cmd_emulate(args) -> int:
         print(json.dumps({"event": "ready", "bind": list(addr),
                           "peer": [cfg.host, cfg.runtime_port]}), flush=True)
 
-    try:
+    with _usage_errors(OSError, TimeoutError):
         res = serve_udp(emu, link, bind=(cfg.host, cfg.port), peer=(cfg.host, cfg.runtime_port),
                         duration_s=cfg.duration_s, pacing=cfg.pacing, on_ready=ready)
-    except (OSError, TimeoutError) as err:
-        raise UsageError(str(err)) from None
     if args.log:
         np.savez(args.log, **res["log"])
     print(json.dumps({"event": "stopped", **res["stats"]}), flush=True)
