@@ -250,7 +250,11 @@ def run_loop(
     if gc_manual:
         gc.disable()
     start = clock()
+    # deadlines are start + slot * period from an integer slot count: accumulating
+    # period in floating point drifts (200 additions of 1e-3 fall short of 0.2 s, one tick too many)
+    slot = 0
     deadline = start
+    last_slot = math.inf if math.isinf(duration) else math.ceil(duration / period - 1e-9)
     prev_tick = None
     last_frame_at = None
     codes = {r: i for i, r in enumerate(REASON_CODES)}
@@ -262,7 +266,7 @@ def run_loop(
             if ticks >= max_steps:
                 stop_reason = "max_steps"
                 break
-            if deadline - start >= duration:
+            if slot >= last_slot:
                 stop_reason = "duration"
                 break
             remaining = deadline - clock()
@@ -303,11 +307,13 @@ def run_loop(
                 if last_frame_at is not None and rt.fault is None and tick - last_frame_at > timeout:
                     hw.write_command(rt.trip(Reason.WATCHDOG))
             ticks += 1
-            deadline += period
+            slot += 1
+            deadline = start + slot * period
             late = clock() - deadline
             if late > 0:
                 overruns += 1
-                deadline += math.ceil(late / period) * period
+                slot += math.ceil(late / period)
+                deadline = start + slot * period
     finally:
         end = clock()
         final = rt.trip(Reason.SHUTDOWN)

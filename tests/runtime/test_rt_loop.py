@@ -303,3 +303,22 @@ def test_loop_gc_disable_off_leaves_the_collector_alone():
     assert all(seen) and stats.gc_collections == 0
     with pytest.raises(ValueError, match="gc_slack_s"):
         LoopConfig(gc_slack_s=-1.0)
+
+
+def test_duration_counts_whole_periods_at_any_clock_offset(tmp_path):
+    # a simulated clock at 33000.5 s: adding 1e-3 two hundred times there falls short of
+    # 0.2 s (float rounding), which once gave a 201st tick; deadlines from an integer
+    # slot count give exactly duration / period ticks
+    doc = _doc("hinf")
+    now = [33000.5]
+
+    def sleep(s):
+        now[0] += max(s, 0.0)
+
+    def clock():  # each read advances a little, so the busy-wait ends
+        now[0] += 1e-6
+        return now[0]
+
+    stats = run_loop(_runtime(doc), FakeHardware(doc), LoopConfig(duration_s=0.2), clock=clock, sleep=sleep)
+    assert stats.stop_reason == "duration"
+    assert stats.ticks == 200
