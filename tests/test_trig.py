@@ -61,3 +61,18 @@ def test_float32_falls_back_to_jnp():
     assert s.dtype == jnp.float32
     np.testing.assert_array_equal(np.asarray(s), np.asarray(jnp.sin(x)))
     np.testing.assert_array_equal(np.asarray(c), np.asarray(jnp.cos(x)))
+
+
+def test_coefficients_match_their_derivation():
+    # the constants in trig.py are what experiments/trig_coefficients.py derives
+    # (Chebyshev interpolation in exact arithmetic), with the truncation error it states
+    import runpy
+    from pathlib import Path
+
+    from jaxacrobot.model import trig
+
+    gen = runpy.run_path(str(Path(__file__).resolve().parents[1] / "experiments" / "trig_coefficients.py"))
+    assert trig._S == gen["sin_coefficients"]()
+    assert trig._C == gen["cos_coefficients"]()
+    assert gen["max_relative_error"](trig._S, gen["dsin"], lambda r, p: r + r**3 * p) < 2.5e-17
+    assert gen["max_relative_error"](trig._C, gen["dcos"], lambda r, p: 1 + r * r * p) < 1e-18

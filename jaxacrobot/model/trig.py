@@ -3,10 +3,10 @@
 XLA's CPU ``sin`` and ``cos`` in float64 cost about 8-10 ns per element each and
 are not vectorized; they dominated the region-of-attraction sweeps (16 of them per
 RK4 step). :func:`sincos` computes both with a Cody-Waite reduction modulo pi/2
-and two Taylor polynomials on ``[-pi/4, pi/4]``, using only multiplies, adds and
+and two near-minimax polynomials on ``[-pi/4, pi/4]``, using only multiplies, adds and
 selects, which XLA fuses and vectorizes: the pair costs about 6 ns per element.
 
-Accuracy (float64, tests/test_model.py against long-double libm): within 2.5 ulp for
+Accuracy (float64, tests/test_trig.py against long-double libm): within 2.5 ulp for
 ``|x| <= 1e5`` rad (the reduction's three-part pi/2 is exact for quadrant indices
 below 2**20, i.e. ``|x| < 1.6e6``); beyond that the error grows with ``|x|``
 (graceful, bounded results; a physical angle of 1e6 rad has no meaning here).
@@ -38,10 +38,15 @@ _PIO2_1 = _split(_PI / 2)
 _PIO2_2 = _split(_PI / 2 - Fraction(_PIO2_1))
 _PIO2_3 = float(_PI / 2 - Fraction(_PIO2_1) - Fraction(_PIO2_2))
 _TWO_OVER_PI = float(2 / _PI)
-# Taylor coefficients: sin r = r + r^3 (S[0] + r^2 S[1] + ...), cos r = 1 + r^2 (C[0] + ...).
-# Truncation on |r| <= pi/4: r^19/19! < 1e-19 and r^20/20! < 4e-21, far below an ulp.
-_S = tuple((-1) ** n / math.factorial(2 * n + 1) for n in range(1, 9))
-_C = tuple((-1) ** n / math.factorial(2 * n) for n in range(1, 10))
+# sin r = r + r^3 S(r^2), cos r = 1 + r^2 C(r^2) on |r| <= pi/4: near-minimax polynomials
+# (Chebyshev interpolation in r^2, exact arithmetic; experiments/trig_coefficients.py
+# derives these and tests/test_trig.py checks they match). Largest relative
+# truncation error 2.0e-17 (sin) and 5.8e-19 (cos), below the ulp (1.1e-16); Taylor
+# series of the same accuracy need 8 and 9 terms instead of 6 and 7.
+_S = (-0.16666666666666666, 0.008333333333330948, -0.00019841269836758574, 2.755731610255244e-06,
+      -2.5051131845003624e-08, 1.5918129294866608e-10)
+_C = (-0.5, 0.04166666666666664, -0.0013888888888880775, 2.480158729369346e-05, -2.7557315566341895e-07,
+      2.0875886738047052e-09, -1.1367998654022494e-11)
 
 
 def _horner(coefs, z):
