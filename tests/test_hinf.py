@@ -503,7 +503,9 @@ def test_reduce_paper_controller(paper):
     ns, hsv_ref = out[4], out[5]
     assert ns == nk - n_unst
     big = hsv_ref[:ns] > 1e-6 * hsv_ref[0]  # smaller ones carry Gramian rounding (and noise of non-minimal states)
-    np.testing.assert_allclose(np.asarray(red.hsv)[big], hsv_ref[:ns][big], rtol=1e-6)
+    # the Gramians' rounding is absolute, ~ eps cond * hsv[0]: the smallest kept HSV (5e-6 hsv[0])
+    # moved by 6e-12 hsv[0] (1.2e-6 relative) when the model's arithmetic changed at the ulp level
+    np.testing.assert_allclose(np.asarray(red.hsv)[big], hsv_ref[:ns][big], rtol=1e-6, atol=1e-10 * hsv_ref[0])
     # python-control's balred (SLICOT AB09MD, unstable part kept) gives the same system
     Kb = control.balred(control.ss(*K), 8)
     np.testing.assert_allclose(

@@ -88,41 +88,67 @@ def _trig(q: Config) -> _Trig:
     return _Trig(s1, c1, s2, c2, s1 * c2 + c1 * s2, c1 * c2 - s1 * s2)
 
 
-def _mass_entries(p: AcrobotParams, t: _Trig):
+class _Coefficients(NamedTuple):
+    """Scalar coefficients of the pose's sines and cosines in M, c and g (from the parameters).
+
+    With ``kappa = m1 ux + m2 (l1 - r)``, ``alpha = m2 r lc2``, ``beta = m2 (l1 - r) lc2``:
+
+        M11 = m0 + 2 r (kappa s1 + m1 uy c1) + 2 (alpha s12 + beta c2)
+        M12 = m22 + alpha s12 + beta c2,   M22 = m22
+        dM11/dq1 = 2 r (kappa c1 - m1 uy s1) + 2 alpha c12,   dM12/dq2 = alpha c12 - beta s2
+        g1 = g (kappa c1 - m1 uy s1) + g2,   g2 = g m2 lc2 c12
+
+    The terms are grouped so that a batch pays one multiply-add per trigonometric term
+    (the scalars are computed once per evaluation).
+    """
+
+    m0: Array  # M11 at s1 = c1 = s12 = c2 = 0 (kg m^2)
+    m22: Array  # M22, constant (kg m^2)
+    r_kappa: Array  # r kappa (kg m^2)
+    r_m1uy: Array  # r m1 uy (kg m^2)
+    alpha: Array  # m2 r lc2 (kg m^2)
+    beta: Array  # m2 (l1 - r) lc2 (kg m^2)
+    g_kappa: Array  # g kappa (N m)
+    g_m1uy: Array  # g m1 uy (N m)
+    g_m2lc2: Array  # g m2 lc2 (N m)
+
+
+def _coefficients(p: AcrobotParams) -> _Coefficients:
     ux, uy = _link1_offset(p)
     ell = p.l1 - p.r
-    # link 1: translation of its centre of mass (rolling adds the r terms) + rotation
-    m_link1 = p.m1 * (p.r**2 + ux**2 + uy**2 + 2 * p.r * (ux * t.s1 + uy * t.c1)) + p.I1
+    kappa = p.m1 * ux + p.m2 * ell  # first moment of both links' masses along link 1 (kg m)
+    m22 = p.m2 * p.lc2**2 + p.I2
+    # link 1: translation of its centre of mass (rolling adds the r terms) + rotation;
     # link 2: joint-2 speed squared, cross term with the link's own rotation, rotation
-    a2 = p.r**2 + ell**2 + 2 * p.r * ell * t.s1
-    b2 = p.r * p.lc2 * t.s12 + ell * p.lc2 * t.c2
-    c22 = p.lc2**2
-    m11 = m_link1 + p.m2 * (a2 + 2 * b2 + c22) + p.I2
-    m12 = p.m2 * (b2 + c22) + p.I2
-    m22 = p.m2 * c22 + p.I2
-    return jnp.broadcast_arrays(m11, m12, m22)  # m22 is constant; batches ride along
+    m0 = p.m1 * (p.r**2 + ux**2 + uy**2) + p.I1 + p.m2 * (p.r**2 + ell**2) + m22
+    return _Coefficients(m0, m22, p.r * kappa, p.r * p.m1 * uy, p.m2 * p.r * p.lc2, p.m2 * ell * p.lc2,
+                         p.g * kappa, p.g * p.m1 * uy, p.g * p.m2 * p.lc2)
 
 
-def _coriolis_terms(p: AcrobotParams, t: _Trig, qdot: Velocity):
+def _mass_entries(k: _Coefficients, t: _Trig):
+    b = k.alpha * t.s12 + k.beta * t.c2  # link 2's cross term with link 1
+    m11 = k.m0 + 2.0 * (k.r_kappa * t.s1 + k.r_m1uy * t.c1) + 2.0 * b
+    m12 = k.m22 + b
+    return jnp.broadcast_arrays(m11, m12, k.m22)  # m22 is constant; batches ride along
+
+
+def _coriolis_terms(k: _Coefficients, t: _Trig, qdot: Velocity):
     w1, w2 = qdot[0], qdot[1]
-    ux, uy = _link1_offset(p)
-    ell = p.l1 - p.r
-    dm11_dq1 = 2 * p.r * (p.m1 * (ux * t.c1 - uy * t.s1) + p.m2 * (ell * t.c1 + p.lc2 * t.c12))
-    d = p.m2 * p.lc2 * (p.r * t.c12 - ell * t.s2)
-    return (0.5 * dm11_dq1 * w1**2 + 2 * d * w1 * w2 + d * w2**2,
-            p.m2 * ell * p.lc2 * t.s2 * w1**2)
+    half_dm11_dq1 = k.r_kappa * t.c1 - k.r_m1uy * t.s1 + k.alpha * t.c12
+    d = k.alpha * t.c12 - k.beta * t.s2  # dM12/dq2 = dM11/dq2 / 2
+    w1_sq = w1 * w1
+    return half_dm11_dq1 * w1_sq + d * w2 * (2.0 * w1 + w2), k.beta * t.s2 * w1_sq
 
 
-def _gravity_terms(p: AcrobotParams, t: _Trig):
-    ux, uy = _link1_offset(p)
-    g2 = p.g * p.m2 * p.lc2 * t.c12
-    g1 = p.g * (p.m1 * (ux * t.c1 - uy * t.s1) + p.m2 * (p.l1 - p.r) * t.c1) + g2
+def _gravity_terms(k: _Coefficients, t: _Trig):
+    g2 = k.g_m2lc2 * t.c12
+    g1 = k.g_kappa * t.c1 - k.g_m1uy * t.s1 + g2
     return g1, g2
 
 
 def mass_matrix(p: AcrobotParams, q: Config) -> Array:
     """Mass matrix ``M(q)``, (2, 2) (kg m^2)."""
-    m11, m12, m22 = _mass_entries(p, _trig(q))
+    m11, m12, m22 = _mass_entries(_coefficients(p), _trig(q))
     return jnp.stack([jnp.stack([m11, m12]), jnp.stack([m12, m22])])
 
 
@@ -133,12 +159,12 @@ def coriolis(p: AcrobotParams, q: Config, qdot: Velocity) -> Array:
     ``c1 = 1/2 dM11/dq1 q1dot^2 + 2 D q1dot q2dot + D q2dot^2`` and
     ``c2 = m2 (l1 - r) lc2 sin(q2) q1dot^2``.
     """
-    return jnp.stack(_coriolis_terms(p, _trig(q), qdot))
+    return jnp.stack(_coriolis_terms(_coefficients(p), _trig(q), qdot))
 
 
 def gravity(p: AcrobotParams, q: Config) -> Array:
     """Gravity torques ``dV/dq``, (2,) (N m)."""
-    return jnp.stack(_gravity_terms(p, _trig(q)))
+    return jnp.stack(_gravity_terms(_coefficients(p), _trig(q)))
 
 
 def damping(p: AcrobotParams, qdot: Velocity) -> Array:
@@ -177,10 +203,10 @@ def dynamics(p: AcrobotParams, x: State, tau: Scalar) -> State:
     # written per component (no stacked intermediates), so that batched sweeps
     # compile to a few elementwise loops
     q1, q2, w1, w2 = x[0], x[1], x[2], x[3]
-    t = _trig((q1, q2))
-    m11, m12, m22 = _mass_entries(p, t)
-    c1, c2 = _coriolis_terms(p, t, (w1, w2))
-    g1, g2 = _gravity_terms(p, t)
+    k, t = _coefficients(p), _trig((q1, q2))
+    m11, m12, m22 = _mass_entries(k, t)
+    c1, c2 = _coriolis_terms(k, t, (w1, w2))
+    g1, g2 = _gravity_terms(k, t)
     # generalized forces minus bias (Coriolis + gravity + damping); joint 1 is unactuated
     rhs1 = -(c1 + g1 + p.b1 * w1)
     rhs2 = tau - (c2 + g2 + p.b2 * w2)
