@@ -94,8 +94,9 @@ def test_dynamic_controller_equals_static_feedback():
 
 
 def test_suspended_runs_resume_exactly(monkeypatch):
-    # the queue's passes suspend undecided runs at each budget and resume them later;
-    # with a budget every 5 chunks the outcomes and decision times equal the default's
+    # the queue's round robin suspends undecided runs after each slice in a slot and
+    # resumes them later; suspended after every chunk, the outcomes and decision times
+    # equal those of runs that keep their slot to the end
     import importlib
 
     sweep_module = importlib.import_module("jaxacrobot.roa.sweep")
@@ -103,10 +104,11 @@ def test_suspended_runs_resume_exactly(monkeypatch):
     g = make_grid(np.asarray(c.x_eq), GridSpec((-90, 90, 15), (-90, 90, 15)))
     crit = Criteria(3.0, 5.0, 720.0)
     cert = certify(model.dynamics, p, c, c.x_eq, dt=0.002, tolerance_deg=5.0)
+    monkeypatch.setattr(sweep_module, "_slice", lambda steps, chunk: steps)
     ref = sweep(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit, certificate=cert, slots=16, chunk=10)
-    monkeypatch.setattr(sweep_module, "_budgets", lambda steps, chunk: tuple(range(5 * chunk, steps, 5 * chunk)) + (steps,))
+    monkeypatch.setattr(sweep_module, "_slice", lambda steps, chunk: chunk)
     many = sweep(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit, certificate=cert, slots=16, chunk=10)
-    assert 0 < ref.converged.sum() < g.x0.shape[0] and np.any(ref.decided_s > 0.5)  # runs span many passes
+    assert 0 < ref.converged.sum() < g.x0.shape[0] and np.any(ref.decided_s > 0.5)  # runs span many slices
     np.testing.assert_array_equal(many.converged, ref.converged)
     np.testing.assert_array_equal(many.diverged, ref.diverged)
     np.testing.assert_array_equal(many.decided_s, ref.decided_s)
@@ -114,7 +116,7 @@ def test_suspended_runs_resume_exactly(monkeypatch):
 
 def test_float32_sweep_resumes_suspended_runs():
     # without jax_enable_x64 the queue's rows are float32: the step counters and the
-    # "never beyond the limit" mark must survive a suspension (4 s = passes of 400, 2000 steps)
+    # "never beyond the limit" mark must survive suspensions (4 s = 2000 steps, a slice of 50)
     code = (
         "import numpy as np, jax, jax.numpy as jnp\n"
         "from jaxacrobot import model\n"
@@ -186,6 +188,60 @@ def test_early_retirement_equals_full_horizon(paper_maps, name):
     np.testing.assert_array_equal(np.array(doc["converged"]).ravel(), full.converged)
     np.testing.assert_array_equal(np.array(doc["diverged"]).ravel(), full.diverged)
     assert doc["certified_early"] > 0 or doc["count"] == 0
+
+
+def test_paper_maps_identical_under_the_cli_compiler_options(paper_maps, tmp_path):
+    # the CLI compiles with jaxacrobot.xla's CPU options (multi-output fusion, small loops
+    # as one function), which can move FMA contractions; in a fresh process under them,
+    # every paper map, its divergences and its decision times equal the default's
+    ref = {name: {k: doc[k] for k in ("converged", "diverged", "decided_s")} for name, doc in paper_maps.items()}
+    (tmp_path / "ref.json").write_text(json.dumps(ref))
+    code = (
+        "import json, sys\n"
+        "from jaxacrobot import xla\n"
+        "assert xla.configure(host_devices=2)\n"
+        "import jax\n"
+        "jax.config.update('jax_enable_x64', True)\n"
+        "from jaxacrobot.cli import paper_configs_dir\n"
+        "from jaxacrobot.config import load_roa_config\n"
+        "from jaxacrobot.roa import run_roa\n"
+        "ref = json.loads(open(sys.argv[1]).read())\n"
+        "bad = []\n"
+        "for name, want in ref.items():\n"
+        "    doc = run_roa(load_roa_config(paper_configs_dir() / f'{name}.toml'))\n"
+        "    bad += [f'{name}.{k}' for k in want if doc[k] != want[k]]\n"
+        "print(json.dumps({'bad': bad, 'flags': __import__('os').environ['XLA_FLAGS']}))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "ref.json")], capture_output=True, text=True,
+                         env=env, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert "xla_cpu_use_multi_output_fusion=true" in got["flags"]
+    assert got["bad"] == []
+
+
+def test_compile_ahead_compiles_the_program_the_sweep_runs():
+    # compile_ahead's warm-up call must hit the same compiled program as the sweep
+    # (equal static arguments and argument types), or it would only add a compile
+    from jaxacrobot.roa import compile_ahead
+    from jaxacrobot.roa import sweep as sweep_fn
+    import importlib
+
+    sweep_module = importlib.import_module("jaxacrobot.roa.sweep")
+    p, c = _spong_controller()
+    g = make_grid(np.asarray(c.x_eq), GridSpec((-90, 90, 30), (-60, 60, 30)))  # a shape no other test uses
+    crit = Criteria(1.5, 5.0, 720.0)
+    plan = sweep_module._plan(model.dynamics, p, c, g.x0, 0.002, crit, None, None, None, 50, False, None)
+    assert plan.fn._cache_size() == 0
+    compile_ahead(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit).result()
+    assert plan.fn._cache_size() == 1
+    cert = certify(model.dynamics, p, c, c.x_eq, dt=0.002, tolerance_deg=5.0)
+    res = sweep_fn(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit, certificate=cert)
+    assert plan.fn._cache_size() == 1
+    ref = sweep_fn(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit, certificate=cert, slots=7)
+    np.testing.assert_array_equal(res.converged, ref.converged)
+    assert compile_ahead(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit).done()  # nothing left to compile
 
 
 def test_two_devices_give_the_identical_map(tmp_path):

@@ -11,4 +11,5 @@ from jaxacrobot.roa.grid import make_grid as make_grid
 from jaxacrobot.roa.grid import offsets_deg as offsets_deg
 from jaxacrobot.roa.sweep import Criteria as Criteria
 from jaxacrobot.roa.sweep import SweepResult as SweepResult
+from jaxacrobot.roa.sweep import compile_ahead as compile_ahead
 from jaxacrobot.roa.sweep import sweep as sweep

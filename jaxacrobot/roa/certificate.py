@@ -68,10 +68,14 @@ def _probe(plant, n_plant, lanes, n_dev):
         n = d.shape[1]
 
         def one(dc):
-            comps = tuple(xi_eq[i] + dc[:, i] for i in range(n))
-            return jnp.stack(step_batch(plant, n_plant, params, controller, comps, dt), axis=1)
+            comps = tuple(xi_eq[i] + dc[i] for i in range(n))
+            return tuple(c - xi_eq[i] for i, c in enumerate(step_batch(plant, n_plant, params, controller, comps, dt)))
 
-        d_next = jax.lax.map(one, d.reshape(-1, lanes, n)).reshape(d.shape) - xi_eq
+        # one (k, lanes) array per component in and out: stacked rows written inside the
+        # loop fuse the whole step into the loop's update, which under multi-output
+        # fusion (jaxacrobot.xla) ran 300x slower
+        comps_next = jax.lax.map(one, tuple(d[:, i].reshape(-1, lanes) for i in range(n)))
+        d_next = jnp.stack([c.reshape(-1) for c in comps_next], axis=1)
         V = lambda dd: jnp.einsum("bi,ij,bj->b", dd, P, dd)
         return d_next, V(d_next) / V(d)
 

@@ -19,7 +19,7 @@ from jaxacrobot.model.mechanics import dynamics
 from jaxacrobot.model.robot import lag_dynamics, plant_state, pneumatic_dynamics, robot_lqr, torque_measurement
 from jaxacrobot.roa.certificate import certify
 from jaxacrobot.roa.grid import GridSpec, make_grid
-from jaxacrobot.roa.sweep import Criteria, sweep
+from jaxacrobot.roa.sweep import Criteria, compile_ahead, sweep
 
 __all__ = ["build_controller", "run_roa"]
 
@@ -135,6 +135,10 @@ def run_roa(cfg: RoaConfig, *, progress=None) -> dict:
     p_sim = cfg.plant.perturb(p)  # model error: the simulated plant differs from the design model
     grid = make_grid(x_eq, GridSpec(cfg.grid.q1_deg, cfg.grid.q2_deg))
     criteria = Criteria(cfg.criteria.horizon_s, cfg.criteria.tolerance_deg, cfg.criteria.limit_deg)
+    # the sweep's program compiles in the background while the rest point and the
+    # certificate are computed (it depends on shapes, not on their values)
+    compile_ahead(plant, p_sim, controller, grid.x0, dt=cfg.sim.dt, criteria=criteria,
+                  devices=cfg.sim.devices or None, progress=progress is not None)
     rest = closed_loop_equilibrium(plant, p_sim, controller, x_eq)
     # criteria.reference = "rest": measure against the closed loop's stable rest point; when
     # there is none, against the set point (recorded as reference_used)

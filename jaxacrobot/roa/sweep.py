@@ -15,13 +15,13 @@ contained in the tolerance band (:mod:`jaxacrobot.roa.certificate`). The map is
 therefore identical to the full-horizon run (tests prove it on the paper's
 configurations).
 
-Work is organised as a queue per device: a fixed number of slots (128) is
+Work is organised as a queue per device: a fixed number of slots (64) is
 integrated in lock-step; every ``chunk`` steps the slots whose outcome is decided
-write their result and take the next pending initial condition. The queue runs
-in passes with growing step budgets (1/20, 1/5, all of the horizon): a run still
-undecided when it has used the pass's budget is suspended and resumes in the
-next pass, where the long runs start together instead of straggling one by one
-behind a drained queue (suspending and resuming changes nothing in a run).
+write their result and take the next waiting initial condition. The queue is a
+round robin: a run still undecided after a slice of 1/40 of the horizon in its slot
+is suspended to the back of the queue and resumes on its next turn, so the few long
+runs share the slots with the rest and finish together instead of straggling one by
+one behind a drained queue (suspending and resuming changes nothing in a run).
 Shapes stay static, so one compiled program serves a whole map. The
 initial-condition axis is sharded over a :class:`jax.sharding.Mesh` of all
 devices with ``shard_map``; each device runs its own queue.
@@ -31,13 +31,18 @@ as one array per component and the RK4 stages combine components directly (no
 stacked intermediates), and the model's sines and cosines come from
 :func:`jaxacrobot.model.trig.sincos` (polynomials that fuse and vectorize)
 instead of XLA's scalar ``sin``/``cos``; together about 2.7x fewer nanoseconds
-per trajectory step than vmapping the stacked-array step with ``jnp.sin``.
+per trajectory step than vmapping the stacked-array step with ``jnp.sin``, and
+another 1.6x with the compiler options of :mod:`jaxacrobot.xla` (which entry
+points set; the maps are identical either way).
 """
 
 from __future__ import annotations
 
+import collections
+import concurrent.futures
 import functools
 import math
+import threading
 import time
 from typing import Callable, NamedTuple
 
@@ -49,7 +54,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxacrobot.control.controllers import closed_loop
 from jaxacrobot.sim.integrate import rk4_step
 
-__all__ = ["Criteria", "SweepResult", "sweep", "step_batch", "device_mesh", "STATUS"]
+__all__ = ["Criteria", "SweepResult", "sweep", "compile_ahead", "step_batch", "device_mesh", "STATUS"]
 
 # Outcome codes stored per initial condition.
 _PENDING, _CONVERGED, _DIVERGED, _NOT_CONVERGED, _CERTIFIED = 0, 1, 2, 3, 4
@@ -110,9 +115,10 @@ class SweepResult(NamedTuple):
         return int(np.sum(self.converged))
 
 
-# Lock-step width per device: on CPU the per-lane cost of a step is nearly flat from 32
-# to ~176 lanes (the step's intermediates stay in L1) and rises beyond.
-_DEFAULT_SLOTS = 128
+# Lock-step width per device. Measured on the 10-degree Spong map (2 host devices):
+# 64 slots keep every slot busy under the round robin (~99 long runs per device share
+# them) and stay fast per lane; 32 pay more per lane, 128 leave slots idle at the end.
+_DEFAULT_SLOTS = 64
 
 _progress_sink = None  # set by sweep() for the duration of a call with progress
 
@@ -150,17 +156,13 @@ def step_batch(plant, n_plant, params, controller, comps, dt):
     return jax.vmap(lambda c: rk4_step(field, c, None, dt))(tuple(comps))
 
 
-def _queue_sweep(plant, n_plant, steps, chunk, slots, budgets, report, sharded, params, controller, x0s, xi_eq, P,
-                 level, q1_star, dt, tol, lim):
+def _queue_sweep(plant, n_plant, steps, chunk, slots, slice_steps, report, sharded, params, controller, x0s, xi_eq,
+                 P, level, q1_star, dt, tol, lim):
     """Run one device's work queue. Returns (status int8 (N,), decided_step int32 (N,))."""
     n_ic = x0s.shape[0]
     xi0 = jnp.concatenate([x0s, jax.vmap(controller.initial_state)(x0s)], axis=1)
     n_xi = xi0.shape[1]
     step_all = lambda comps: step_batch(plant, n_plant, params, controller, comps, dt)
-
-    def queued(order, pos, n_pending):
-        # the run at position pos of this pass's pending list, or n_ic (none) past its end
-        return jnp.where(pos < n_pending, order[jnp.minimum(pos, n_ic - 1)], n_ic)
 
     def advance(carry, k):
         xi, first, base = carry
@@ -171,14 +173,16 @@ def _queue_sweep(plant, n_plant, steps, chunk, slots, budgets, report, sharded, 
         return (xi, first, base), None
 
     # The queue holds every initial condition's current state, its step count and the
-    # step it first went beyond the limit. Passes with growing step budgets: a run
-    # that is undecided when it has used the pass's budget is suspended (written back
-    # to the queue) and resumes in the next pass, when every slot starts together, so
-    # the few long runs do not straggle alone behind a drained queue.
+    # step it first went beyond the limit, and a ring of the runs waiting for a slot
+    # (positions head..tail-1, modulo N). Round robin: a run that is still undecided
+    # after slice_steps in its slot is suspended (written back to the queue and put at
+    # the back of the ring) and resumes when its turn comes again, so the few long runs
+    # share the slots fairly with the rest and finish together instead of straggling
+    # behind a drained queue (suspending and resuming changes nothing in a run).
     def body(state):
-        xi, count, first, idx, ptr, queue, status, decided, order, n_pending, budget = state
-        # chunk divides the horizon and every budget, and slots start on chunk
-        # boundaries, so every slot reaches them exactly at a chunk end
+        xi, count, first, start, idx, ring, head, tail, queue, status, decided = state
+        # chunk divides the horizon and the slice, and slots start on chunk boundaries,
+        # so every slot reaches them exactly at a chunk end
         (xi, first, _), _ = jax.lax.scan(advance, (xi, first, count), jnp.arange(chunk, dtype=jnp.int32))
         count = count + jnp.int32(chunk)
         d = jnp.stack(xi) - xi_eq[:, None]
@@ -192,7 +196,7 @@ def _queue_sweep(plant, n_plant, steps, chunk, slots, budgets, report, sharded, 
                jnp.where(at_end, jnp.where(ok_end, _CONVERGED, _NOT_CONVERGED), _PENDING))).astype(jnp.int8)
         busy = idx < n_ic
         retired = (code != _PENDING) & busy
-        suspended = (code == _PENDING) & busy & (count >= budget)
+        suspended = (code == _PENDING) & busy & (count - start >= slice_steps)
         target = jnp.where(retired, idx, n_ic)  # out of range -> dropped
         status = status.at[target].set(code, mode="drop")
         decided = decided.at[target].set(jnp.minimum(first, count), mode="drop")
@@ -202,35 +206,31 @@ def _queue_sweep(plant, n_plant, steps, chunk, slots, budgets, report, sharded, 
         rows = jnp.stack(xi + (count.astype(xi[0].dtype), jnp.where(first == _NEVER, -1, first).astype(xi[0].dtype)),
                          axis=1)
         queue = queue.at[jnp.where(suspended, idx, n_ic)].set(rows, mode="drop")
-        # refill freed slots with the next pending runs of this pass
+        # suspended runs join the back of the ring (it never holds more than N runs)
+        back = tail + jnp.cumsum(suspended, dtype=jnp.int32) - 1
+        ring = ring.at[jnp.where(suspended, back % n_ic, n_ic)].set(idx, mode="drop")
+        tail = tail + jnp.sum(suspended, dtype=jnp.int32)
+        # freed slots take the runs at the front of the ring, in order
         free = retired | suspended
-        pos = ptr + jnp.cumsum(free, dtype=jnp.int32) - 1
-        idx = jnp.where(free, queued(order, pos, n_pending), idx)
-        ptr = ptr + jnp.sum(free, dtype=jnp.int32)
+        pos = head + jnp.cumsum(free, dtype=jnp.int32) - 1
+        idx = jnp.where(free, jnp.where(pos < tail, ring[pos % n_ic], n_ic), idx)
+        head = jnp.minimum(head + jnp.sum(free, dtype=jnp.int32), tail)
         rows = jnp.where(free[:, None], queue[jnp.minimum(idx, n_ic - 1)], rows)
         xi, count, first = _unpack(rows, n_xi)
+        start = jnp.where(free, count, start)
         if report:
             shard = jax.lax.axis_index("ic") if sharded else 0
             jax.debug.callback(_report, shard, jnp.sum(status != _PENDING), n_ic)
-        return xi, count, first, idx, ptr, queue, status, decided, order, n_pending, budget
-
-    def run_pass(k, carry):
-        queue, status, decided = carry
-        pending = status == _PENDING
-        order = jnp.argsort(~pending, stable=True).astype(jnp.int32)
-        n_pending = jnp.sum(pending, dtype=jnp.int32)
-        budget = jnp.asarray(budgets, jnp.int32)[k]
-        pos = jnp.arange(slots, dtype=jnp.int32)
-        idx = queued(order, pos, n_pending)
-        xi, count, first = _unpack(queue[jnp.minimum(idx, n_ic - 1)], n_xi)
-        state = (xi, count, first, idx, jnp.int32(slots), queue, status, decided, order, n_pending, budget)
-        state = jax.lax.while_loop(lambda st: jnp.any(st[3] < n_ic), body, state)
-        return state[5], state[6], state[7]
+        return xi, count, first, start, idx, ring, head, tail, queue, status, decided
 
     queue = jnp.concatenate([xi0, jnp.zeros((n_ic, 1), xi0.dtype), jnp.full((n_ic, 1), -1, xi0.dtype)], axis=1)
-    carry = (queue, jnp.zeros(n_ic, jnp.int8), jnp.zeros(n_ic, jnp.int32))
-    _, status, decided = jax.lax.fori_loop(0, len(budgets), run_pass, carry)
-    return status, decided
+    ring = jnp.arange(n_ic, dtype=jnp.int32)
+    idx = jnp.arange(slots, dtype=jnp.int32)  # slots <= N
+    xi, count, first = _unpack(queue[idx], n_xi)
+    state = (xi, count, first, count, idx, ring, jnp.int32(slots), jnp.int32(n_ic), queue,
+             jnp.zeros(n_ic, jnp.int8), jnp.zeros(n_ic, jnp.int32))
+    state = jax.lax.while_loop(lambda st: jnp.any(st[4] < n_ic), body, state)
+    return state[9], state[10]
 
 
 def _unpack(rows, n_xi):
@@ -240,14 +240,9 @@ def _unpack(rows, n_xi):
             jnp.where(first < 0, _NEVER, first.astype(jnp.int32)))
 
 
-def _budgets(steps: int, chunk: int) -> tuple[int, ...]:
-    """Step budgets of the passes: 1/20 and 1/5 of the horizon (on chunk multiples), then all of it."""
-    out = []
-    for b in (steps // 20, steps // 5):
-        b = b // chunk * chunk
-        if b >= 8 * chunk and (not out or b > out[-1]):
-            out.append(b)
-    return tuple(out) + (steps,)
+def _slice(steps: int, chunk: int) -> int:
+    """Steps a run may use per turn in a slot: 1/40 of the horizon on a chunk multiple (at least a chunk)."""
+    return max(chunk, steps // 40 // chunk * chunk)
 
 
 def device_mesh(n_dev: int) -> Mesh:
@@ -260,8 +255,8 @@ def device_mesh(n_dev: int) -> Mesh:
 
 
 @functools.lru_cache(maxsize=64)
-def _compiled(plant, n_plant, steps, chunk, slots, budgets, n_dev, report):
-    fn = functools.partial(_queue_sweep, plant, n_plant, steps, chunk, slots, budgets, report, n_dev > 1)
+def _compiled(plant, n_plant, steps, chunk, slots, slice_steps, n_dev, report):
+    fn = functools.partial(_queue_sweep, plant, n_plant, steps, chunk, slots, slice_steps, report, n_dev > 1)
     if n_dev == 1:
         return jax.jit(fn)
     mesh = device_mesh(n_dev)
@@ -274,49 +269,17 @@ def _compiled(plant, n_plant, steps, chunk, slots, budgets, n_dev, report):
     return jax.jit(sharded)
 
 
-def sweep(
-    plant: Callable,
-    params,
-    controller,
-    x0s,
-    *,
-    dt: float,
-    criteria: Criteria = Criteria(),
-    certificate=None,
-    devices: int | None = None,
-    slots: int | None = None,
-    chunk: int = 50,
-    progress: Callable[[int, int], None] | None = None,
-    q1_star: float | None = None,
-) -> SweepResult:
-    """Classify a batch of initial conditions by the paper's criteria.
+class _Plan(NamedTuple):
+    fn: Callable
+    args: tuple
+    key: tuple  # what the compiled program depends on
+    n_ic: int
+    n_dev: int
 
-    Args:
-        plant: ``plant(params, x, u) -> xdot`` for one (n,) state and a scalar input
-            (e.g. :func:`jaxacrobot.model.dynamics`, :func:`jaxacrobot.model.lag_dynamics`);
-            a module-level function, so repeated sweeps reuse the compiled program.
-        params: plant parameters (a pytree; traced, so changing them does not recompile).
-        controller: a controller of :mod:`jaxacrobot.control.controllers`; its
-            ``x_eq[0]`` is the set point ``q1*`` of the criteria.
-        x0s: (N, n) initial plant states (any velocities).
-        dt: RK4 step (s).
-        criteria: horizon, tolerance and limit.
-        certificate: a :class:`jaxacrobot.roa.certificate.Certificate` for early
-            retirement of converged runs, or None for none (divergence still retires).
-        devices: devices to shard over (default: all).
-        slots: trajectories integrated in lock-step per device (default 128, at
-            most N per device).
-        chunk: at most this many steps between retirements (the largest divisor
-            of the horizon's step count not above it is used).
-        progress: optional ``progress(done, total)`` called from the host as
-            initial conditions are decided.
-        q1_star: the link-1 angle the criteria measure against (rad); default the
-            controller's set point ``x_eq[0]`` (e.g. the closed loop's rest point instead,
-            under a model error).
 
-    Returns:
-        A :class:`SweepResult`.
-    """
+def _plan(plant, params, controller, x0s, dt, criteria, certificate, devices, slots, chunk, report, q1_star,
+          warm_up=False):
+    """Validate a sweep's arguments; the compiled program and its arguments."""
     criteria = Criteria(*criteria).validate()
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt: must be a finite number > 0, got {dt!r}")
@@ -355,11 +318,116 @@ def sweep(
         if np.shape(P) != (n_xi, n_xi):
             raise ValueError(f"certificate: P has shape {np.shape(P)}, expected ({n_xi}, {n_xi})")
 
-    fn = _compiled(plant, n_plant, steps, int(chunk), slots, _budgets(steps, int(chunk)), n_dev, progress is not None)
-    args = (params, controller, _shard(x_all, n_dev), jnp.asarray(xi_eq), jnp.asarray(P),
-            jnp.asarray(level), jnp.asarray(float(controller.x_eq[0] if q1_star is None else q1_star)),
-            jnp.asarray(dt),
-            jnp.asarray(math.radians(criteria.tolerance_deg)), jnp.asarray(math.radians(criteria.limit_deg)))
+    if warm_up:  # non-finite states: every run diverges in its first chunk
+        x_all = np.full_like(x_all, np.nan)
+    static = (plant, n_plant, steps, int(chunk), slots, _slice(steps, int(chunk)), n_dev, report)
+    fn = _compiled(*static)
+    scalar = lambda v: jnp.asarray(v, dtype=float_type)  # explicit dtype: equal avals whatever the source
+    args = (params, controller, _shard(x_all, n_dev), jnp.asarray(xi_eq, float_type), jnp.asarray(P, float_type),
+            scalar(level), scalar(float(controller.x_eq[0] if q1_star is None else q1_star)), scalar(dt),
+            scalar(math.radians(criteria.tolerance_deg)), scalar(math.radians(criteria.limit_deg)))
+    leaves, tree = jax.tree.flatten((params, controller))
+    key = (static, x_all.shape, tree, tuple((np.shape(v), str(getattr(v, "dtype", type(v).__name__))) for v in leaves))
+    return _Plan(fn, args, key, n_ic, n_dev)
+
+
+_ahead: dict = {}  # plan key -> Future of a warm-up call (compile_ahead)
+_ran: collections.OrderedDict = collections.OrderedDict()  # keys whose program has run (bounded like _compiled)
+_ahead_lock = threading.Lock()
+_ahead_pool = None
+
+
+def compile_ahead(plant, params, controller, x0s, *, dt: float, criteria: Criteria = Criteria(),
+                  devices: int | None = None, slots: int | None = None, chunk: int = 50, progress: bool = False):
+    """Start compiling, in a background thread, the program a later :func:`sweep` will run.
+
+    The sweep's program depends on shapes, not on the certificate's values, so it can
+    compile while :func:`jaxacrobot.roa.certificate.certify` compiles and runs its probe
+    (XLA compiles without holding the GIL; on two cores the two compilations overlap).
+    Takes the arguments :func:`sweep` will get (``progress`` only as whether there will
+    be one); the matching :func:`sweep` waits for this compilation instead of starting
+    its own. The warm-up runs the program once on non-finite states, which diverge in
+    their first chunk.
+
+    Returns:
+        A :class:`concurrent.futures.Future` of the warm-up call.
+    """
+    global _ahead_pool
+    plan = _plan(plant, params, controller, x0s, dt, criteria, None, devices, slots, chunk, bool(progress), None,
+                 warm_up=True)
+    with _ahead_lock:
+        fut = _ahead.get(plan.key)
+        if fut is None and plan.key in _ran:  # compiled already
+            fut = concurrent.futures.Future()
+            fut.set_result(None)
+        elif fut is None:
+            if _ahead_pool is None:
+                _ahead_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="jaxacrobot-compile")
+            fut = _ahead_pool.submit(lambda: jax.block_until_ready(plan.fn(*plan.args)))
+            _ahead[plan.key] = fut
+    return fut
+
+
+def _await_ahead(key):
+    """Wait for a compile_ahead of this program, if one is under way; then mark it run."""
+    with _ahead_lock:
+        fut = _ahead.pop(key, None)
+    if fut is not None:
+        fut.exception()  # wait; a failure there is raised again by the sweep's own call
+    with _ahead_lock:
+        _ran[key] = True
+        _ran.move_to_end(key)
+        while len(_ran) > 64:
+            _ran.popitem(last=False)
+
+
+def sweep(
+    plant: Callable,
+    params,
+    controller,
+    x0s,
+    *,
+    dt: float,
+    criteria: Criteria = Criteria(),
+    certificate=None,
+    devices: int | None = None,
+    slots: int | None = None,
+    chunk: int = 50,
+    progress: Callable[[int, int], None] | None = None,
+    q1_star: float | None = None,
+) -> SweepResult:
+    """Classify a batch of initial conditions by the paper's criteria.
+
+    Args:
+        plant: ``plant(params, x, u) -> xdot`` for one (n,) state and a scalar input
+            (e.g. :func:`jaxacrobot.model.dynamics`, :func:`jaxacrobot.model.lag_dynamics`);
+            a module-level function, so repeated sweeps reuse the compiled program.
+        params: plant parameters (a pytree; traced, so changing them does not recompile).
+        controller: a controller of :mod:`jaxacrobot.control.controllers`; its
+            ``x_eq[0]`` is the set point ``q1*`` of the criteria.
+        x0s: (N, n) initial plant states (any velocities).
+        dt: RK4 step (s).
+        criteria: horizon, tolerance and limit.
+        certificate: a :class:`jaxacrobot.roa.certificate.Certificate` for early
+            retirement of converged runs, or None for none (divergence still retires).
+        devices: devices to shard over (default: all).
+        slots: trajectories integrated in lock-step per device (default 64, at
+            most N per device).
+        chunk: at most this many steps between retirements (the largest divisor
+            of the horizon's step count not above it is used).
+        progress: optional ``progress(done, total)`` called from the host as
+            initial conditions are decided.
+        q1_star: the link-1 angle the criteria measure against (rad); default the
+            controller's set point ``x_eq[0]`` (e.g. the closed loop's rest point instead,
+            under a model error).
+
+    Returns:
+        A :class:`SweepResult`.
+    """
+    plan = _plan(plant, params, controller, x0s, dt, criteria, certificate, devices, slots, chunk,
+                 progress is not None, q1_star)
+    _await_ahead(plan.key)
+    fn, args, n_ic, n_dev = plan.fn, plan.args, plan.n_ic, plan.n_dev
     global _progress_sink
     if progress is not None:
         done_by_shard = {}
