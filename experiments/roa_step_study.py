@@ -19,6 +19,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:
+    from jaxacrobot import xla
+
+    xla.configure()  # the CLI's compiler options (the maps are identical without them)
     jax.config.update("jax_enable_x64", True)
     import numpy as np
 

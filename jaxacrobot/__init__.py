@@ -12,7 +12,7 @@ import importlib as _importlib
 
 __version__ = "0.1.0"
 
-_SUBMODULES = ("model", "sim", "control", "roa", "tune", "runtime", "emulator", "config", "cli")
+_SUBMODULES = ("model", "sim", "control", "roa", "tune", "runtime", "emulator", "config", "cli", "xla")
 
 
 def __getattr__(name):

@@ -4,18 +4,23 @@ measured in the same run; then a 2-degree grid to show how the cost grows.
 
 Prints one JSON line. Run from the repository root:
 
-    python experiments/benchmarks/roa_speed.py [--no-fine] [--devices N]
+    python experiments/benchmarks/roa_speed.py [--no-fine] [--devices N] [--default-xla]
 
-To shard over several CPU devices, set
-``XLA_FLAGS=--xla_force_host_platform_device_count=N`` before starting.
+Like the ``jaxacrobot`` CLI, it applies :mod:`jaxacrobot.xla` before JAX starts (the
+CPU compiler options, one host device per core unless ``XLA_FLAGS`` sets a count);
+``--default-xla`` leaves XLA's defaults. The JSON line also reports the warm map
+under XLA's defaults, measured in a subprocess of the same run (``default_xla_warm_s``).
 """
 
 import argparse
+import hashlib
 import json
 import math
 import os
 import platform
 import statistics
+import subprocess
+import sys
 import time
 
 import jax
@@ -68,14 +73,20 @@ def main() -> None:
     ap.add_argument("--no-fine", action="store_true", help="skip the 2-degree grid")
     ap.add_argument("--devices", type=int, default=0, help="devices to shard over (0 = all)")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--default-xla", action="store_true", help="leave XLA's default compiler options")
+    ap.add_argument("--no-numpy", action="store_true", help="skip the numpy baseline and the default-XLA run")
     args = ap.parse_args()
+    if not args.default_xla:
+        from jaxacrobot import xla
+
+        xla.configure(host_devices=len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count())
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 
     from jaxacrobot import model
     from jaxacrobot.config import DEFAULT_DT
     from jaxacrobot.control.controllers import StateFeedback
-    from jaxacrobot.roa import Criteria, GridSpec, certify, make_grid, sweep
+    from jaxacrobot.roa import Criteria, GridSpec, certify, compile_ahead, make_grid, sweep
 
     dt = DEFAULT_DT
     crit = Criteria()
@@ -86,9 +97,11 @@ def main() -> None:
     def one_map(spec):
         t0 = time.perf_counter()
         c = StateFeedback(jnp.asarray(SPONG_K), x_eq, u_eq)
+        x0 = make_grid(np.asarray(x_eq), spec).x0
+        # as `jaxacrobot roa` does: the sweep compiles while the certificate is found
+        compile_ahead(model.dynamics, p, c, x0, dt=dt, criteria=crit, devices=devices)
         cert = certify(model.dynamics, p, c, x_eq, dt=dt, tolerance_deg=crit.tolerance_deg)
-        res = sweep(model.dynamics, p, c, make_grid(np.asarray(x_eq), spec).x0, dt=dt, criteria=crit,
-                    certificate=cert, devices=devices)
+        res = sweep(model.dynamics, p, c, x0, dt=dt, criteria=crit, certificate=cert, devices=devices)
         return time.perf_counter() - t0, res
 
     coarse = GridSpec((-180, 180, 10), (-180, 180, 10))
@@ -96,13 +109,6 @@ def main() -> None:
     warm = [one_map(coarse)[0] for _ in range(args.repeats)]
     warm_s = statistics.median(warm)
     ic_steps = float(np.sum(np.round(res.decided_s / dt)))
-
-    steps = int(round(crit.horizon_s / dt))
-    x0s = make_grid(np.asarray(x_eq), coarse).x0
-    t0 = time.perf_counter()
-    conv_np = numpy_spong_sweep(x0s, SPONG_K, dt, steps, math.radians(crit.tolerance_deg),
-                                math.radians(crit.limit_deg))
-    numpy_s = time.perf_counter() - t0
 
     out = {
         "benchmark": "roa_speed",
@@ -116,12 +122,31 @@ def main() -> None:
         "ic_steps_per_s": round(ic_steps / warm_s),
         "count": res.count,
         "devices": res.devices,
-        "numpy_s": round(numpy_s, 3),
-        "numpy_ic_steps_per_s": round(x0s.shape[0] * steps / numpy_s),
-        "numpy_count": int(conv_np.sum()),
-        "maps_identical": bool(np.array_equal(conv_np, res.converged)),
-        "ratio": round(numpy_s / warm_s, 2),
+        "map_sha1": hashlib.sha1(np.asarray(res.converged).tobytes()).hexdigest()[:12],
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
     }
+    if not args.no_numpy:
+        steps = int(round(crit.horizon_s / dt))
+        x0s = make_grid(np.asarray(x_eq), coarse).x0
+        t0 = time.perf_counter()
+        conv_np = numpy_spong_sweep(x0s, SPONG_K, dt, steps, math.radians(crit.tolerance_deg),
+                                    math.radians(crit.limit_deg))
+        numpy_s = time.perf_counter() - t0
+        out.update({
+            "numpy_s": round(numpy_s, 3),
+            "numpy_ic_steps_per_s": round(x0s.shape[0] * steps / numpy_s),
+            "numpy_count": int(conv_np.sum()),
+            "maps_identical": bool(np.array_equal(conv_np, res.converged)),
+            "ratio": round(numpy_s / warm_s, 2),
+        })
+        if not args.default_xla:
+            # the same map under XLA's default options (same devices), in a fresh process
+            env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={len(jax.devices())}")
+            cmd = [sys.executable, __file__, "--default-xla", "--no-fine", "--no-numpy", "--repeats", str(args.repeats)]
+            base = json.loads(subprocess.run(cmd, env=env, capture_output=True, text=True, check=True).stdout)
+            out.update({"default_xla_cold_s": base["cold_s"], "default_xla_warm_s": base["warm_s"],
+                        "default_xla_map_identical": base["map_sha1"] == out["map_sha1"],
+                        "default_xla_speedup": round(base["warm_s"] / warm_s, 2)})
     if not args.no_fine:
         fine = GridSpec((-180, 180, 2), (-180, 180, 2))
         one_map(fine)  # compile for this size
