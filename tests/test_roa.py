@@ -373,3 +373,23 @@ def test_cli_roa_bad_config_exit_2_nothing_written(tmp_path, capsys, text, needl
     assert len(err) == 1 and needle in err[0], err
     assert not out.exists()
     assert not any(p.name.startswith(".jaxacrobot-") for p in tmp_path.iterdir())
+
+
+def test_progress_reports_are_monotone_and_end_complete(monkeypatch):
+    # the sweep reports (done, total) from the device loop every _REPORT_EVERY chunks
+    # and once more at the end
+    import importlib
+
+    sweep_module = importlib.import_module("jaxacrobot.roa.sweep")
+    monkeypatch.setattr(sweep_module, "_REPORT_EVERY", 1)
+    p, c = _spong_controller()
+    g = make_grid(np.asarray(c.x_eq), GridSpec((-90, 90, 30), (-90, 90, 30)))
+    calls = []
+    res = sweep(model.dynamics, p, c, g.x0, dt=0.002, criteria=Criteria(2.0, 5.0, 720.0), slots=8, chunk=10,
+                progress=lambda done, total: calls.append((done, total)))
+    n = g.x0.shape[0]
+    assert calls[-1] == (n, n) and all(total == n for _, total in calls)
+    assert any(done < n for done, _ in calls)  # intermediate reports from the loop
+    assert all(a <= b for (a, _), (b, _) in zip(calls, calls[1:]))
+    ref = sweep(model.dynamics, p, c, g.x0, dt=0.002, criteria=Criteria(2.0, 5.0, 720.0), slots=8, chunk=10)
+    np.testing.assert_array_equal(res.converged, ref.converged)

@@ -121,6 +121,7 @@ class SweepResult(NamedTuple):
 _DEFAULT_SLOTS = 64
 
 _progress_sink = None  # set by sweep() for the duration of a call with progress
+_REPORT_EVERY = 32  # chunks between progress reports (the last one is reported by sweep() itself)
 
 
 def _report(shard, done, total):
@@ -180,7 +181,7 @@ def _queue_sweep(plant, n_plant, steps, chunk, slots, slice_steps, report, shard
     # share the slots fairly with the rest and finish together instead of straggling
     # behind a drained queue (suspending and resuming changes nothing in a run).
     def body(state):
-        xi, count, first, start, idx, ring, head, tail, queue, status, decided = state
+        xi, count, first, start, idx, ring, head, tail, queue, status, decided, it = state
         # chunk divides the horizon and the slice, and slots start on chunk boundaries,
         # so every slot reaches them exactly at a chunk end
         (xi, first, _), _ = jax.lax.scan(advance, (xi, first, count), jnp.arange(chunk, dtype=jnp.int32))
@@ -218,17 +219,18 @@ def _queue_sweep(plant, n_plant, steps, chunk, slots, slice_steps, report, shard
         rows = jnp.where(free[:, None], queue[jnp.minimum(idx, n_ic - 1)], rows)
         xi, count, first = _unpack(rows, n_xi)
         start = jnp.where(free, count, start)
-        if report:
+        if report:  # every _REPORT_EVERY chunks: a host callback costs about as much as a chunk
             shard = jax.lax.axis_index("ic") if sharded else 0
-            jax.debug.callback(_report, shard, jnp.sum(status != _PENDING), n_ic)
-        return xi, count, first, start, idx, ring, head, tail, queue, status, decided
+            done = jnp.sum(status != _PENDING)
+            jax.lax.cond(it % _REPORT_EVERY == 0, lambda: jax.debug.callback(_report, shard, done, n_ic), lambda: None)
+        return xi, count, first, start, idx, ring, head, tail, queue, status, decided, it + 1
 
     queue = jnp.concatenate([xi0, jnp.zeros((n_ic, 1), xi0.dtype), jnp.full((n_ic, 1), -1, xi0.dtype)], axis=1)
     ring = jnp.arange(n_ic, dtype=jnp.int32)
     idx = jnp.arange(slots, dtype=jnp.int32)  # slots <= N
     xi, count, first = _unpack(queue[idx], n_xi)
     state = (xi, count, first, count, idx, ring, jnp.int32(slots), jnp.int32(n_ic), queue,
-             jnp.zeros(n_ic, jnp.int8), jnp.zeros(n_ic, jnp.int32))
+             jnp.zeros(n_ic, jnp.int8), jnp.zeros(n_ic, jnp.int32), jnp.int32(0))
     state = jax.lax.while_loop(lambda st: jnp.any(st[4] < n_ic), body, state)
     return state[9], state[10]
 
@@ -443,6 +445,8 @@ def sweep(
     finally:
         _progress_sink = None
     elapsed = time.perf_counter() - t0
+    if progress is not None:
+        progress(n_ic, n_ic)
     return SweepResult(
         converged=(status == _CONVERGED) | (status == _CERTIFIED),
         diverged=status == _DIVERGED,
