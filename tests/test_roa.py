@@ -2,7 +2,6 @@
 retirement identical to full-horizon runs, the default step against a quarter
 step, sharding, configs and the CLI."""
 
-import dataclasses
 import json
 import math
 import os
@@ -224,9 +223,9 @@ def test_paper_maps_identical_under_the_cli_compiler_options(paper_maps, tmp_pat
 def test_compile_ahead_compiles_the_program_the_sweep_runs():
     # compile_ahead's warm-up call must hit the same compiled program as the sweep
     # (equal static arguments and argument types), or it would only add a compile
-    from jaxacrobot.roa import compile_ahead
-    from jaxacrobot.roa import sweep as sweep_fn
     import importlib
+
+    from jaxacrobot.roa import compile_ahead
 
     sweep_module = importlib.import_module("jaxacrobot.roa.sweep")
     p, c = _spong_controller()
@@ -237,9 +236,9 @@ def test_compile_ahead_compiles_the_program_the_sweep_runs():
     compile_ahead(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit).result()
     assert plan.fn._cache_size() == 1
     cert = certify(model.dynamics, p, c, c.x_eq, dt=0.002, tolerance_deg=5.0)
-    res = sweep_fn(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit, certificate=cert)
+    res = sweep(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit, certificate=cert)
     assert plan.fn._cache_size() == 1
-    ref = sweep_fn(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit, certificate=cert, slots=7)
+    ref = sweep(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit, certificate=cert, slots=7)
     np.testing.assert_array_equal(res.converged, ref.converged)
     assert compile_ahead(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit).done()  # nothing left to compile
 
