@@ -384,8 +384,13 @@ def test_progress_reports_are_monotone_and_end_complete(monkeypatch):
     p, c = _spong_controller()
     g = make_grid(np.asarray(c.x_eq), GridSpec((-90, 90, 30), (-90, 90, 30)))
     calls = []
+    # a compile_ahead warm-up reports under no sweep's tag: nobody hears it
+    sweep_module.compile_ahead(model.dynamics, p, c, g.x0, dt=0.002, criteria=Criteria(2.0, 5.0, 720.0), slots=8,
+                               chunk=10, progress=True).result()
+    assert calls == []
     res = sweep(model.dynamics, p, c, g.x0, dt=0.002, criteria=Criteria(2.0, 5.0, 720.0), slots=8, chunk=10,
                 progress=lambda done, total: calls.append((done, total)))
+    assert sweep_module._progress_sinks == {}
     n = g.x0.shape[0]
     assert calls[-1] == (n, n) and all(total == n for _, total in calls)
     assert any(done < n for done, _ in calls)  # intermediate reports from the loop

@@ -142,8 +142,12 @@ def main() -> None:
         if not args.default_xla:
             # the same map under XLA's default options (same devices), in a fresh process
             env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={len(jax.devices())}")
-            cmd = [sys.executable, __file__, "--default-xla", "--no-fine", "--no-numpy", "--repeats", str(args.repeats)]
-            base = json.loads(subprocess.run(cmd, env=env, capture_output=True, text=True, check=True).stdout)
+            cmd = [sys.executable, __file__, "--default-xla", "--no-fine", "--no-numpy", "--repeats", str(args.repeats),
+                   "--devices", str(res.devices)]
+            done = subprocess.run(cmd, env=env, capture_output=True, text=True)
+            if done.returncode != 0:
+                raise SystemExit(f"the default-XLA run failed:\n{done.stderr[-2000:]}")
+            base = json.loads(done.stdout.strip().splitlines()[-1])
             out.update({"default_xla_cold_s": base["cold_s"], "default_xla_warm_s": base["warm_s"],
                         "default_xla_map_identical": base["map_sha1"] == out["map_sha1"],
                         "default_xla_speedup": round(base["warm_s"] / warm_s, 2)})

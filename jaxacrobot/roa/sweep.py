@@ -41,6 +41,7 @@ from __future__ import annotations
 import collections
 import concurrent.futures
 import functools
+import itertools
 import math
 import threading
 import time
@@ -120,13 +121,17 @@ class SweepResult(NamedTuple):
 # them) and stay fast per lane; 32 pay more per lane, 128 leave slots idle at the end.
 _DEFAULT_SLOTS = 64
 
-_progress_sink = None  # set by sweep() for the duration of a call with progress
 _REPORT_EVERY = 32  # chunks between progress reports (the last one is reported by sweep() itself)
+# progress sinks of the sweeps running now, by the tag their program reports with (a
+# compile_ahead warm-up reports with tag -1, which has none)
+_progress_sinks: dict = {}
+_progress_tags = itertools.count()
 
 
-def _report(shard, done, total):
-    if _progress_sink is not None:
-        _progress_sink(int(shard), int(done), int(total))
+def _report(tag, shard, done, total):
+    sink = _progress_sinks.get(int(tag))
+    if sink is not None:
+        sink(int(shard), int(done), int(total))
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
@@ -158,7 +163,7 @@ def step_batch(plant, n_plant, params, controller, comps, dt):
 
 
 def _queue_sweep(plant, n_plant, steps, chunk, slots, slice_steps, report, sharded, params, controller, x0s, xi_eq,
-                 P, level, q1_star, dt, tol, lim):
+                 P, level, q1_star, dt, tol, lim, tag):
     """Run one device's work queue. Returns (status int8 (N,), decided_step int32 (N,))."""
     n_ic = x0s.shape[0]
     xi0 = jnp.concatenate([x0s, jax.vmap(controller.initial_state)(x0s)], axis=1)
@@ -222,7 +227,8 @@ def _queue_sweep(plant, n_plant, steps, chunk, slots, slice_steps, report, shard
         if report:  # every _REPORT_EVERY chunks: a host callback costs about as much as a chunk
             shard = jax.lax.axis_index("ic") if sharded else 0
             done = jnp.sum(status != _PENDING)
-            jax.lax.cond(it % _REPORT_EVERY == 0, lambda: jax.debug.callback(_report, shard, done, n_ic), lambda: None)
+            jax.lax.cond(it % _REPORT_EVERY == 0, lambda: jax.debug.callback(_report, tag, shard, done, n_ic),
+                         lambda: None)
         return xi, count, first, start, idx, ring, head, tail, queue, status, decided, it + 1
 
     queue = jnp.concatenate([xi0, jnp.zeros((n_ic, 1), xi0.dtype), jnp.full((n_ic, 1), -1, xi0.dtype)], axis=1)
@@ -265,7 +271,7 @@ def _compiled(plant, n_plant, steps, chunk, slots, slice_steps, n_dev, report):
     ic, rep = PartitionSpec("ic"), PartitionSpec()
     sharded = jax.shard_map(
         fn, mesh=mesh,
-        in_specs=(rep, rep, ic, rep, rep, rep, rep, rep, rep, rep),
+        in_specs=(rep, rep, ic, rep, rep, rep, rep, rep, rep, rep, rep),
         out_specs=(ic, ic), check_vma=False,
     )
     return jax.jit(sharded)
@@ -327,7 +333,8 @@ def _plan(plant, params, controller, x0s, dt, criteria, certificate, devices, sl
     scalar = lambda v: jnp.asarray(v, dtype=float_type)  # explicit dtype: equal avals whatever the source
     args = (params, controller, _shard(x_all, n_dev), jnp.asarray(xi_eq, float_type), jnp.asarray(P, float_type),
             scalar(level), scalar(float(controller.x_eq[0] if q1_star is None else q1_star)), scalar(dt),
-            scalar(math.radians(criteria.tolerance_deg)), scalar(math.radians(criteria.limit_deg)))
+            scalar(math.radians(criteria.tolerance_deg)), scalar(math.radians(criteria.limit_deg)),
+            jnp.asarray(-1, jnp.int32))  # progress tag: sweep() replaces it
     leaves, tree = jax.tree.flatten((params, controller))
     key = (static, x_all.shape, tree, tuple((np.shape(v), str(getattr(v, "dtype", type(v).__name__))) for v in leaves))
     return _Plan(fn, args, key, n_ic, n_dev)
@@ -358,6 +365,8 @@ def compile_ahead(plant, params, controller, x0s, *, dt: float, criteria: Criter
     plan = _plan(plant, params, controller, x0s, dt, criteria, None, devices, slots, chunk, bool(progress), None,
                  warm_up=True)
     with _ahead_lock:
+        for k in [k for k, f in _ahead.items() if f.done() and k != plan.key]:
+            del _ahead[k]  # finished: a later sweep finds the program compiled without waiting
         fut = _ahead.get(plan.key)
         if fut is None and plan.key in _ran:  # compiled already
             fut = concurrent.futures.Future()
@@ -371,11 +380,14 @@ def compile_ahead(plant, params, controller, x0s, *, dt: float, criteria: Criter
 
 
 def _await_ahead(key):
-    """Wait for a compile_ahead of this program, if one is under way; then mark it run."""
+    """Wait for a compile_ahead of this program, if one is under way."""
     with _ahead_lock:
         fut = _ahead.pop(key, None)
     if fut is not None:
         fut.exception()  # wait; a failure there is raised again by the sweep's own call
+
+
+def _mark_ran(key):
     with _ahead_lock:
         _ran[key] = True
         _ran.move_to_end(key)
@@ -430,20 +442,25 @@ def sweep(
                  progress is not None, q1_star)
     _await_ahead(plan.key)
     fn, args, n_ic, n_dev = plan.fn, plan.args, plan.n_ic, plan.n_dev
-    global _progress_sink
+    tag = -1
     if progress is not None:
         done_by_shard = {}
 
-        def _progress_sink(shard, done, _total):
+        def sink(shard, done, _total):
             done_by_shard[shard] = done
             progress(min(n_ic, sum(done_by_shard.values())), n_ic)
+
+        tag = next(_progress_tags) % (2**31 - 1)
+        _progress_sinks[tag] = sink
+        args = args[:-1] + (jnp.asarray(tag, jnp.int32),)
 
     t0 = time.perf_counter()
     try:
         status, decided = fn(*args)
         status, decided = np.asarray(_gather(status))[:n_ic], np.asarray(_gather(decided))[:n_ic]
     finally:
-        _progress_sink = None
+        _progress_sinks.pop(tag, None)
+    _mark_ran(plan.key)
     elapsed = time.perf_counter() - t0
     if progress is not None:
         progress(n_ic, n_ic)
