@@ -132,7 +132,8 @@ def certify(
     rows = (directions + 2) * len(shells)
     padded = -(-max(rows, 2 * n + 1) // (lanes * n_dev)) * lanes * n_dev
     program = _probe(plant, n_plant, lanes, n_dev)
-    dt_arg = jnp.asarray(dt)  # as the sweep passes it (the shared trace needs equal types)
+    # as the sweep passes it, with an explicit dtype (the shared trace needs equal types)
+    dt_arg = jnp.asarray(dt, dtype=jax.dtypes.canonicalize_dtype(np.float64))
 
     def probe(d, P):
         # numpy arguments: eager jnp constructors would each compile a program
