@@ -38,14 +38,11 @@ def _setup_jax() -> None:
     # Entry points own global configuration (STYLE.md): analysis runs in float64,
     # and on CPU every core is a JAX device so sweeps shard over all of them.
     # The CPU compiler options of jaxacrobot.xla (multi-output fusion, small loops as
-    # one function) make the sweep's step ~1.6x faster; set before JAX starts.
-    import os
-
+    # one function) make the sweep's step ~1.9x faster; set before JAX starts.
     from jaxacrobot import xla
 
     if "jax" not in sys.modules:
-        n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-        xla.configure(host_devices=max(1, n))
+        xla.configure(host_devices=xla.cpu_cores())
     import jax
 
     jax.config.update("jax_enable_x64", True)

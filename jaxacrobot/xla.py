@@ -20,7 +20,7 @@ sweep's RK4 step (10-degree Spong map, 2-core CPU; README, Benchmarks):
   (the sweep's inner loop of RK4 steps) are compiled into one function instead of
   one runtime call per fused loop per step. Alone it changes little; with
   multi-output fusion, whose many smaller loops would each pay that call, the step
-  took 81 ns per trajectory instead of 132 ns (one core).
+  took 71.5 ns per trajectory instead of 136 ns (one core, 64 lanes).
 
 Neither changes the arithmetic of an operation; where fusion boundaries move,
 floating-point contraction (FMA) can differ at the last bit, so the test suite
@@ -34,7 +34,7 @@ from __future__ import annotations
 import os
 import sys
 
-__all__ = ["CPU_OPTIONS", "merged_flags", "configure"]
+__all__ = ["CPU_OPTIONS", "cpu_cores", "merged_flags", "configure"]
 
 #: ``xla_backend_extra_options`` entries for the CPU backend (other backends ignore them)
 CPU_OPTIONS = {
@@ -45,6 +45,11 @@ CPU_OPTIONS = {
 }
 
 _EXTRA = "--xla_backend_extra_options="
+
+
+def cpu_cores() -> int:
+    """CPU cores this process may run on (its affinity set where the OS reports one): one host device each."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 def merged_flags(flags: str, host_devices: int | None = None) -> str:

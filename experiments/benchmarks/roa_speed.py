@@ -79,7 +79,7 @@ def main() -> None:
     if not args.default_xla:
         from jaxacrobot import xla
 
-        xla.configure(host_devices=len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count())
+        xla.configure(host_devices=xla.cpu_cores())
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 

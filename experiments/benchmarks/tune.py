@@ -22,6 +22,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from jaxacrobot import xla
+
 ROOT = Path(__file__).resolve().parents[2]
 EXPERIMENTS = ("tune_lqr_spong", "tune_lqr_wheel", "codesign_wheel", "tune_hinf_cutoffs")
 
@@ -74,8 +76,7 @@ def main() -> None:
     ap.add_argument("--config", default="experiments/configs/codesign_wheel.toml",
                     help="tuning config whose problem is measured (default: the co-design, 6 parameters, 10 s)")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--devices", type=int, default=len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-                    else (os.cpu_count() or 1), help="host devices (default: one per core)")
+    ap.add_argument("--devices", type=int, default=xla.cpu_cores(), help="host devices (default: one per core)")
     args = ap.parse_args()
     runs = {mode: _child(args.config, mode, args.repeats, args.devices) for mode in ("objective", "forward", "reverse")}
     walls = {}
