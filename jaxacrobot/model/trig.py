@@ -1,10 +1,11 @@
 """``sincos``: sine and cosine of one angle from one shared range reduction.
 
-XLA's CPU ``sin`` and ``cos`` in float64 cost about 8-10 ns per element each and
-are not vectorized; they dominated the region-of-attraction sweeps (16 of them per
-RK4 step). :func:`sincos` computes both with a Cody-Waite reduction modulo pi/2
-and two near-minimax polynomials on ``[-pi/4, pi/4]``, using only multiplies, adds and
-selects, which XLA fuses and vectorizes: the pair costs about 6 ns per element.
+XLA's CPU ``sin`` and ``cos`` in float64 are not vectorized; they dominated the
+region-of-attraction sweeps (16 of them per RK4 step). :func:`sincos` computes both
+with a Cody-Waite reduction modulo pi/2 and two near-minimax polynomials on
+``[-pi/4, pi/4]``, using only multiplies, adds and selects, which XLA fuses and
+vectorizes. On 10^6 float64 angles, one core of the 2-core development machine:
+11.4 ns per element for the pair against 52 ns for ``jnp.sin`` plus ``jnp.cos``.
 
 Accuracy (float64, tests/test_trig.py against long-double libm): within 2.5 ulp for
 ``|x| <= 1e5`` rad (the reduction's three-part pi/2 is exact for quadrant indices

@@ -30,10 +30,10 @@ The per-step cost is what XLA's CPU fusion makes of the step: states are kept
 as one array per component and the RK4 stages combine components directly (no
 stacked intermediates), and the model's sines and cosines come from
 :func:`jaxacrobot.model.trig.sincos` (polynomials that fuse and vectorize)
-instead of XLA's scalar ``sin``/``cos``; together about 2.7x fewer nanoseconds
-per trajectory step than vmapping the stacked-array step with ``jnp.sin``, and
-another 1.6x with the compiler options of :mod:`jaxacrobot.xla` (which entry
-points set; the maps are identical either way).
+instead of XLA's scalar ``sin``/``cos``. One core, 64 lanes (README): 136 ns per
+trajectory step under XLA's defaults (the vmapped stacked-array step with
+``jnp.sin`` took 333 ns), 71.5 ns with the compiler options of
+:mod:`jaxacrobot.xla` (which entry points set; the maps are identical either way).
 """
 
 from __future__ import annotations
