@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 export MPLBACKEND := Agg
 
-.PHONY: demo test install clean
+.PHONY: demo test docs install clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -30,5 +30,15 @@ demo: $(VENV)/.installed
 test: $(VENV)/.installed-test
 	$(PY) -m pytest -q
 
+$(VENV)/.installed-docs: pyproject.toml | $(PY)
+	$(PY) -m pip install --quiet -e ".[docs]"
+	touch $@ $(VENV)/.installed
+
+# The API reference from the docstrings (site/index.html); warnings are errors.
+docs: $(VENV)/.installed-docs
+	@rm -rf site
+	$(VENV)/bin/pdoc jaxacrobot --docformat google -o site 2> site.log; status=$$?; cat site.log; \
+	  if [ $$status -ne 0 ] || grep -q . site.log; then rm -f site.log; echo "make docs: pdoc warned"; exit 1; fi; rm -f site.log
+
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build *.egg-info site

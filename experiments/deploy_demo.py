@@ -4,7 +4,7 @@
 
 The controller is the 4-state robot LQR (``robot_lqr(robot(), q1*, "ideal")``, the default
 weights) at the config's set point, exported in pneumatic mode (valve commands through the
-runtime's force loop) with :func:`jaxacrobot.export.export_artifact`. The runtime runs as a
+runtime's force loop) with :func:`jaxacrobot.drivers.export.export_artifact`. The runtime runs as a
 separate process (``python -m jaxacrobot.runtime run``, 1 kHz loop); the robot is the full
 6-state pneumatic plant driven by the valve command (:mod:`jaxacrobot.emulator`), in real time
 with the config's faults (2 % packet loss both ways, push at 5 s). Writes to DIR
@@ -80,23 +80,22 @@ def main(argv=None) -> int:
     import numpy as np
 
     from jaxacrobot.control.controllers import StateFeedback
-    from jaxacrobot.emulator.config import load_emulator_config
+    from jaxacrobot.control.designs import robot_lqr
+    from jaxacrobot.drivers.emulate import EmulatorSpec
+    from jaxacrobot.drivers.export import export_artifact
     from jaxacrobot.emulator.deploy import run_deployment
-    from jaxacrobot.export import export_artifact
-    from jaxacrobot.model.robot import robot_lqr
+    from jaxacrobot.spec import load_toml
 
-    cfg = load_emulator_config(args.config)
-    p = cfg.robot()
-    res = robot_lqr(p, math.radians(cfg.q1_deg), "ideal")
+    cfg = load_toml(EmulatorSpec, args.config)
+    p = cfg.model
+    res = robot_lqr(p, math.radians(cfg.setpoint.q1_deg), "ideal")
     if not bool(res.ok):
         raise SystemExit("robot LQR found no stabilizing gain at this set point")
-    doc = export_artifact(p, StateFeedback(res.K, res.x_eq, res.u_eq), dt=cfg.dt,
-                          mode=cfg.mode,
-                          limits=None if args.strict else HOST_TOLERANT["limits"],
-                          model_info={"preset": "robot", "name": cfg.name})
-    rep = run_deployment(doc, p, cfg.initial_state(p), out_dir=args.out,
-                         duration_s=cfg.duration_s, faults=cfg.faults, seed=cfg.seed,
-                         pacing=cfg.pacing,
+    e = cfg.emulator
+    doc = export_artifact(p, StateFeedback(res.K, res.x_eq, res.u_eq), dt=e.dt, mode=e.mode,
+                          limits=None if args.strict else HOST_TOLERANT["limits"], model_info={"name": cfg.name})
+    rep = run_deployment(doc, p, cfg.initial_state(), out_dir=args.out, duration_s=e.duration_s, faults=cfg.faults,
+                         seed=e.seed, pacing=e.pacing,
                          runtime_args=() if args.strict else HOST_TOLERANT["runtime_args"])
     log = dict(np.load(Path(args.out) / "emulator_log.npz"))
     plot(log, p, float(res.x_eq[0]), float(res.x_eq[1]), cfg.faults.push_at_s,

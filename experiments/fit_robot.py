@@ -2,7 +2,7 @@
 
 The paper (Sec. IV, VII-A) prints the 5-state LQR gains for Q = diag(15, 15, 1, 1, 1), R = 0.1
 at the set points q1 = 30, 45, 60 deg, but no dimensions. This script fits the parameters the
-gains can see, through the differentiable LQR (``jaxacrobot.model.robot_lqr``: equilibrium ->
+gains can see, through the differentiable LQR (``jaxacrobot.control.designs.robot_lqr``: equilibrium ->
 ``jax.jacfwd`` linearization -> implicitly differentiated Riccati solve), by bounded
 least squares (scipy ``least_squares``, Jacobian by ``jax.jacrev``), from several starts.
 It then reports
@@ -47,7 +47,7 @@ from jaxacrobot.control.lqr import lqr  # noqa: E402
 from jaxacrobot.model import pneumatic as pn  # noqa: E402
 from jaxacrobot.model.equilibria import equilibrium  # noqa: E402
 from jaxacrobot.model.params import AcrobotParams  # noqa: E402
-from jaxacrobot.model.robot import PAPER_Q5, PAPER_R5, robot_lqr  # noqa: E402
+from jaxacrobot.control.designs import PAPER_Q5, PAPER_R5, robot_lqr  # noqa: E402
 
 OUT_DEFAULT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "robot_fit")
 
@@ -114,20 +114,20 @@ def actuator_fields(cyl_offset, q2_lo=-0.2, q2_hi=1.2, kp=6.0, validate=False):
     return fields
 
 
+def actuator_of(fields: dict) -> pn.PneumaticActuator:
+    """The example actuator with the given linkage fields and loop rate (traced values are not checked)."""
+    base = pn.PneumaticActuator()
+    names = {f.name for f in dataclasses.fields(pn.Linkage)}
+    linkage = dataclasses.replace(base.linkage, **{k: v for k, v in fields.items() if k in names})
+    return pn.PneumaticActuator(linkage=linkage, chambers=base.chambers,
+                                loop=dataclasses.replace(base.loop, kp=fields["kp"]))
+
+
 def params_from(theta) -> AcrobotParams:
-    """AcrobotParams (unvalidated: theta may be traced) for a fitted vector."""
+    """AcrobotParams for a fitted vector (theta may be traced: the constructors skip their checks)."""
     d = dict(zip(NAMES, theta))
-    act = _bare(pn.PneumaticActuator, {**pn.PneumaticActuator().to_dict(),
-                                       **actuator_fields(d["cyl_offset"], kp=d["kp"])})
-    links = link_fields(d)
-    return _bare(AcrobotParams, {**AcrobotParams().to_dict(), **FIXED, **links, "actuator": act})
-
-
-def _bare(cls, values):
-    obj = object.__new__(cls)
-    for k, v in values.items():
-        object.__setattr__(obj, k, v)
-    return obj
+    act = actuator_of(actuator_fields(d["cyl_offset"], kp=d["kp"]))
+    return AcrobotParams(**{**FIXED, **link_fields(d), "actuator": act})
 
 
 def gains5(p):
@@ -292,7 +292,7 @@ def report(theta, res, jac):
     eqs = []
     pp = dataclasses.replace(
         AcrobotParams(**{**FIXED, **{k: float(v) for k, v in link_fields(d).items()}}),
-        actuator=pn.PneumaticActuator(**act))
+        actuator=actuator_of(act))
     for q in SET_POINTS_DEG:
         x_eq, tau = equilibrium(pp, math.radians(q))
         x = float(pn.piston_position(pp.actuator, x_eq[1]))
@@ -353,7 +353,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     path = os.path.join(args.out, "result.json")
     if args.verify:
-        from jaxacrobot.model.robot import ROBOT_KP_5STATE, robot  # noqa: F401
+        from jaxacrobot.model.presets import ROBOT_KP_5STATE, robot
         with open(path) as fh:
             saved = json.load(fh)
         K = np.asarray(gains5(robot(kp=ROBOT_KP_5STATE)))

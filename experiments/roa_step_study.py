@@ -26,15 +26,16 @@ def main() -> None:
     import numpy as np
 
     from jaxacrobot.cli import PAPER_CONFIGS
-    from jaxacrobot.config import DEFAULT_DT, load_roa_config
-    from jaxacrobot.roa import run_roa
+    from jaxacrobot.drivers.roa import RoaSpec, run_roa
+    from jaxacrobot.roa import DEFAULT_DT
+    from jaxacrobot.spec import load_toml
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--write", action="store_true", help="write tests/data/roa_quarter_step.json")
     args = ap.parse_args()
     refs = {}
     for name in PAPER_CONFIGS:
-        cfg = load_roa_config(ROOT / "experiments" / "configs" / f"{name}.toml")
+        cfg = load_toml(RoaSpec, ROOT / "experiments" / "configs" / f"{name}.toml")
         maps, counts, secs = {}, {}, {}
         for div in (1, 2, 4):
             dt = DEFAULT_DT / div

@@ -10,9 +10,9 @@ robot's computer. Subpackages are loaded on first attribute access::
 
 import importlib as _importlib
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
-_SUBMODULES = ("model", "sim", "control", "roa", "tune", "runtime", "emulator", "config", "cli", "xla")
+_SUBMODULES = ("model", "sim", "control", "roa", "tune", "drivers", "emulator", "runtime", "spec", "cli", "xla")
 
 
 def __getattr__(name):

@@ -18,15 +18,18 @@ sweep's RK4 step (10-degree Spong map, 2-core CPU; README, Benchmarks):
   With multi-output fusion each intermediate is computed once.
 * ``xla_cpu_small_while_loop_byte_threshold``: while loops whose buffers are small
   (the sweep's inner loop of RK4 steps) are compiled into one function instead of
-  one runtime call per fused loop per step. Alone it changes little; with
-  multi-output fusion, whose many smaller loops would each pay that call, the step
-  took 71.5 ns per trajectory instead of 136 ns (one core, 64 lanes).
+  one runtime call per fused loop per step. It matters together with multi-output
+  fusion, whose many smaller loops would each pay that call (the gain is measured
+  by ``experiments/benchmarks/roa_speed.py``; README, Benchmarks).
 
 Neither changes the arithmetic of an operation; where fusion boundaries move,
 floating-point contraction (FMA) can differ at the last bit, so the test suite
 checks that the paper's maps are identical with and without these options. They
 apply to every JAX program of the process, which is why a library import never
 sets them: only entry points (the CLI, benchmarks, scripts) that own the process do.
+Not every program gains: the emulator's one-state valve-driven stepper takes XLA many
+minutes and gigabytes to compile under multi-output fusion, so ``jaxacrobot emulate``
+starts without these options.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Suite-wide JAX configuration: float64, strict dtype promotion, two host devices."""
+"""Suite-wide JAX configuration: float64, strict dtype and rank promotion, two host devices."""
 
 import os
 
@@ -13,3 +13,4 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
+jax.config.update("jax_numpy_rank_promotion", "raise")

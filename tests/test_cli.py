@@ -17,7 +17,7 @@ def test_info_json_spong(capsys):
     assert np.array(rep["A"]).shape == (4, 4) and np.array(rep["B"]).shape == (4, 1)
     K = np.array(rep["lqr"]["K"])
     assert K.shape == (1, 4)
-    np.testing.assert_allclose(K[0], [-246.5, -98.7, -106.5, -50.1], atol=0.05)  # DESIGN.md
+    np.testing.assert_allclose(K[0], [-246.5, -98.7, -106.5, -50.1], atol=0.05)  # docs/conventions.md
     assert len(rep["open_loop_poles"]) == 4
     assert all(re < 0 for re, _ in rep["lqr"]["closed_loop_poles"])
 

@@ -18,13 +18,15 @@ import pytest
 
 from jaxacrobot.cli import main
 from jaxacrobot.control.controllers import LinearController, StateFeedback
-from jaxacrobot.emulator import Emulator, Faults, Link, run_inprocess, valve_dynamics
-from jaxacrobot.emulator.config import load_emulator_config
+from jaxacrobot.control.designs import robot_lqr
+from jaxacrobot.drivers.emulate import EmulatorSpec
+from jaxacrobot.drivers.export import export_artifact
+from jaxacrobot.emulator import Emulator, Faults, Link, run_inprocess
 from jaxacrobot.emulator.plant import make_stepper
-from jaxacrobot.export import export_artifact
 from jaxacrobot.model import pneumatic as pn
 from jaxacrobot.model import robot
-from jaxacrobot.model.robot import plant_state, pneumatic_dynamics, robot_lqr
+from jaxacrobot.model.plant import PneumaticPlant, RobotPlant, pneumatic_dynamics, valve_dynamics
+from jaxacrobot.spec import load_toml
 from jaxacrobot.runtime import BalanceRuntime, Reason, from_document, load_artifact, write_artifact
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,7 +40,7 @@ def design():
     res = robot_lqr(p, math.radians(45.0), "ideal")
     assert bool(res.ok)
     ctrl = StateFeedback(res.K, res.x_eq, res.u_eq)
-    x0 = np.asarray(plant_state(p, "pneumatic", res.x_eq, res.u_eq))
+    x0 = np.asarray(PneumaticPlant(p).lift(res.x_eq, res.u_eq))
     return p, ctrl, x0
 
 
@@ -85,7 +87,7 @@ def test_export_state_feedback_pneumatic(design, tmp_path):
     assert art.set_point.u_eq == float(sf.u_eq)
     g = p.actuator.runtime_groups()
     assert art.actuator.mode == "pneumatic"
-    assert art.actuator.force_loop.kp == g["force_loop"]["kp"]
+    assert art.actuator.force_loop.kp == g["force_loop"]["kp"] == p.actuator.loop.kp
     assert art.limits.q2_min == g["limits"]["q2_min"] and art.limits.q2_max == g["limits"]["q2_max"]
     assert abs(art.set_point.u_eq) < art.limits.torque_max
     assert art.limits.q1_min < float(sf.x_eq[0]) < art.limits.q1_max
@@ -125,8 +127,8 @@ def test_cli_emulate_bad_config(tmp_path, capsys):
 
 
 def test_demo_config_parses():
-    cfg = load_emulator_config(CONFIGS / "deploy_demo.toml")
-    assert cfg.q1_deg == 45.0 and cfg.duration_s == 30.0
+    cfg = load_toml(EmulatorSpec, CONFIGS / "deploy_demo.toml")
+    assert cfg.setpoint.q1_deg == 45.0 and cfg.emulator.duration_s == 30.0
     assert cfg.faults.loss == 0.02 and cfg.faults.push_at_s == 5.0
 
 
@@ -150,7 +152,7 @@ def test_valve_dynamics_with_force_law_is_pneumatic_dynamics(design):
 
 def test_stepper_holds_equilibrium(design):
     p, _, x0 = design
-    step = make_stepper(p, DT)
+    step = make_stepper(RobotPlant(p), DT)
     x = jnp.asarray(x0)
     for _ in range(100):
         x = step(x, 0.0)  # valve closed: the held pressures keep the robot balanced
@@ -178,14 +180,14 @@ def _reference(p, doc, x0, steps, push_step, push_q1dot):
     feedback, torque clip and force law (pneumatic module's valve_command) per period, the
     valve command held over the period, the same RK4 plant stepper."""
     act = p.actuator
-    K = jnp.asarray(doc["controller"]["K"][0])
-    xe = jnp.asarray(doc["set_point"]["x_eq"])
-    ue = doc["set_point"]["u_eq"]
+    K = jnp.asarray(doc["controller"]["K"])
+    xe = jnp.asarray(doc["controller"]["x_eq"])
+    ue = doc["controller"]["u_eq"]
     tmax = doc["limits"]["torque_max"]
     w = 2 * math.pi * doc["velocity_filter"]["cutoff_hz"]
     a = -math.expm1(-w * DT)
     g = a / DT
-    step = make_stepper(p, DT)
+    step = make_stepper(RobotPlant(p), DT)
 
     def body(carry, k):
         x, qp, v = carry
@@ -375,8 +377,8 @@ def test_cross_process_lockstep_udp_matches_jax_simulation(design, tmp_path):
         '[setpoint]\nq1_deg = 45.0\n'
         f'[emulator]\ndt = {DT}\nduration_s = {steps * DT}\npacing = "lockstep"\n'
         'q1_offset_deg = 4.0\nq2_offset_deg = -3.0\n')  # a real transient, no fault injection
-    cfg = load_emulator_config(cfg_path)
-    x0 = cfg.initial_state(p)
+    cfg = load_toml(EmulatorSpec, cfg_path)
+    x0 = cfg.initial_state()
     host = "127.0.0.1"
     rt_port, robot_port = free_udp_port(host), free_udp_port(host)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}

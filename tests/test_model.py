@@ -162,7 +162,7 @@ def test_upright_is_equilibrium_for_any_radius():
         np.testing.assert_allclose(model.dynamics(p, x, u), 0.0, atol=1e-14)
         pos = model.positions(p, x[:2])
         np.testing.assert_allclose(pos["contact"], [0.0, 0.0], atol=1e-15)
-        np.testing.assert_allclose(pos["joint1"], [0.0, 0.0], atol=1e-15)  # DESIGN.md: contact = Spong's joint 1
+        np.testing.assert_allclose(pos["joint1"], [0.0, 0.0], atol=1e-15)  # docs/conventions.md: contact = Spong's joint 1
 
 
 def test_rolling_without_slip():

@@ -17,8 +17,9 @@ import numpy as np
 import pytest
 
 import jaxacrobot.model as model
+from helpers import with_actuator
 from jaxacrobot.model import pneumatic as pn
-from jaxacrobot.model.robot import lag_dynamics
+from jaxacrobot.model.plant import lag_dynamics
 from jaxacrobot.sim import rollout
 
 ACT = pn.PneumaticActuator()
@@ -34,8 +35,8 @@ def _random_actuator(rng):
     q2_min, q2_max = q2_mid - 0.5, q2_mid + 0.5
     S = lambda q2: math.sqrt(C**2 + F**2 - 2 * C * F * math.cos(q2 + off))
     S0 = S(q2_min) - 0.001
-    return pn.PneumaticActuator(A=A, B=B, C=C, D=D, E=E, F=F, S0=S0, stroke=S(q2_max) - S0 + 0.001,
-                                q2_min=q2_min, q2_max=q2_max)
+    return pn.PneumaticActuator(linkage=pn.Linkage(A=A, B=B, C=C, D=D, E=E, F=F, S0=S0, stroke=S(q2_max) - S0 + 0.001,
+                                                   q2_min=q2_min, q2_max=q2_max))
 
 
 # ---------------------------------------------------------------------------------------
@@ -46,7 +47,7 @@ def _random_actuator(rng):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_moment_arm_is_derivative_of_cylinder_length(seed):
     act = ACT if seed == 0 else _random_actuator(np.random.default_rng(seed))
-    q2 = jnp.linspace(act.q2_min, act.q2_max, 41)
+    q2 = jnp.linspace(act.linkage.q2_min, act.linkage.q2_max, 41)
     dS = jax.vmap(jax.grad(lambda q: pn.cylinder_length(act, q)))(q2)
     dJ = jax.vmap(jax.grad(lambda q: pn.moment_arm(act, q)))(q2)
     np.testing.assert_allclose(pn.moment_arm(act, q2), dS, rtol=1e-12, atol=1e-15)
@@ -58,14 +59,14 @@ def test_moment_arm_is_derivative_of_cylinder_length(seed):
 
 def test_q2_range_keeps_piston_in_stroke_and_arm_away_from_zero():
     for act in (ACT, _random_actuator(np.random.default_rng(3))):
-        q2 = jnp.linspace(act.q2_min, act.q2_max, 201)
+        q2 = jnp.linspace(act.linkage.q2_min, act.linkage.q2_max, 201)
         x = pn.piston_position(act, q2)
         J = pn.moment_arm(act, q2)
-        assert float(x.min()) >= -1e-9 and float(x.max()) <= act.stroke + 1e-9
-        assert float(jnp.abs(J).min()) >= 0.05 * min(act.C, act.F)
+        assert float(x.min()) >= -1e-9 and float(x.max()) <= act.linkage.stroke + 1e-9
+        assert float(jnp.abs(J).min()) >= 0.05 * min(act.linkage.C, act.linkage.F)
         # inverse kinematics on the range's branch
         np.testing.assert_allclose(pn.q2_at_piston(act, x), q2, atol=1e-9)
-        np.testing.assert_allclose(pn.piston_position(act, pn.mid_stroke_q2(act)), act.stroke / 2, atol=1e-12)
+        np.testing.assert_allclose(pn.piston_position(act, pn.mid_stroke_q2(act)), act.linkage.stroke / 2, atol=1e-12)
 
 
 @pytest.mark.parametrize(
@@ -73,7 +74,7 @@ def test_q2_range_keeps_piston_in_stroke_and_arm_away_from_zero():
     [
         ({"q2_max": 1.6}, "q2_max"),  # piston beyond the end of its stroke
         ({"S0": 0.22}, "q2_min"),  # x < 0 at the low end
-        ({"A": 0.02, "B": 0.1, "q2_min": -0.5, "q2_max": 0.5}, "q2_range"),  # s crosses 0: J = 0
+        ({"A": 0.02, "B": 0.1, "q2_min": -0.5, "q2_max": 0.5}, "q2_max: the moment arm"),  # s crosses 0: J = 0
         ({"q2_min": 1.0, "q2_max": 0.5}, "q2_max"),
         ({"Ps": 9e4}, "Ps"),
         ({"valve_max": 1.5}, "valve_max"),
@@ -86,31 +87,31 @@ def test_q2_range_keeps_piston_in_stroke_and_arm_away_from_zero():
 )
 def test_invalid_actuator_rejected_naming_the_field(overrides, field):
     with pytest.raises(ValueError, match=field):
-        dataclasses.replace(ACT, **overrides)
+        with_actuator(ACT, **overrides)
 
 
 def test_small_moment_arm_rejected():
     # s = q2 + a - d within 0.01 rad of pi at q2_max: one sign, but |J| ~ 0
-    off = math.atan2(ACT.A, ACT.B) - math.atan2(ACT.D, ACT.E)
+    off = math.atan2(ACT.linkage.A, ACT.linkage.B) - math.atan2(ACT.linkage.D, ACT.linkage.E)
     with pytest.raises(ValueError, match="moment arm"):
-        dataclasses.replace(ACT, q2_min=math.pi - off - 0.3, q2_max=math.pi - off - 0.01, S0=0.25, stroke=0.1)
+        with_actuator(ACT, q2_min=math.pi - off - 0.3, q2_max=math.pi - off - 0.01, S0=0.25, stroke=0.1)
 
 
 def test_actuator_is_a_pytree_inside_params():
     p = dataclasses.replace(model.wheeled(0.625), actuator=ACT)
     leaves, tree = jax.tree_util.tree_flatten(p)
-    assert len(leaves) == 13 + len(ACT.to_dict())
+    assert len(leaves) == 13 + sum(len(dataclasses.fields(part)) for part in (ACT.linkage, ACT.chambers, ACT.loop))
     assert jax.tree_util.tree_unflatten(tree, leaves) == p
     x = jnp.array([1.4, 0.2, 0.1, -0.3])
     # the rigid-body model ignores the actuator
     np.testing.assert_array_equal(model.dynamics(p, x, 0.3), model.dynamics(model.wheeled(0.625), x, 0.3))
     # grad with respect to an actuator field through jit
     g = jax.jit(jax.grad(lambda pp: lag_dynamics(pp, jnp.append(x, 0.5), 0.8)[4]))(p)
-    fd = (lag_dynamics(dataclasses.replace(p, actuator=dataclasses.replace(ACT, kp=ACT.kp + 1e-4)),
+    fd = (lag_dynamics(dataclasses.replace(p, actuator=with_actuator(ACT, kp=ACT.loop.kp + 1e-4)),
                        jnp.append(x, 0.5), 0.8)[4]
-          - lag_dynamics(dataclasses.replace(p, actuator=dataclasses.replace(ACT, kp=ACT.kp - 1e-4)),
+          - lag_dynamics(dataclasses.replace(p, actuator=with_actuator(ACT, kp=ACT.loop.kp - 1e-4)),
                          jnp.append(x, 0.5), 0.8)[4]) / 2e-4
-    np.testing.assert_allclose(g.actuator.kp, fd, rtol=1e-7)
+    np.testing.assert_allclose(g.actuator.loop.kp, fd, rtol=1e-7)
     with pytest.raises(ValueError, match="actuator"):
         dataclasses.replace(p, actuator="pneumatic")
     assert set(ACT.runtime_groups()) == {"cylinder", "pneumatic", "force_loop", "limits"}
@@ -135,7 +136,7 @@ def test_torque_lag_converges_to_ideal_torque_as_one_over_kp():
 
     @jax.jit
     def lagged(kp):
-        pk = dataclasses.replace(p, actuator=dataclasses.replace(ACT, kp=kp))
+        pk = dataclasses.replace(p, actuator=with_actuator(ACT, kp=kp))
         z0 = jnp.append(x0, law(x0))  # the torque starts at the command
         return rollout(lambda z, _: lag_dynamics(pk, z, law(z)), z0, jnp.zeros((n, 0)), dt)
 
@@ -150,7 +151,7 @@ def test_torque_lag_rate_matches_lag_of_the_piston_force():
     # tau2 = J F with Fdot = -kp (F - F_d): differentiate J(q2(t)) F(t) along a path
     q2, q2dot, F, F_d = 0.3, 1.7, 120.0, 80.0
     J = pn.moment_arm(ACT, q2)
-    tau_dot_ref = pn.moment_arm_slope(ACT, q2) * q2dot * F + J * (-ACT.kp * (F - F_d))
+    tau_dot_ref = pn.moment_arm_slope(ACT, q2) * q2dot * F + J * (-ACT.loop.kp * (F - F_d))
     np.testing.assert_allclose(pn.torque_lag_rate(ACT, q2, q2dot, J * F, J * F_d), tau_dot_ref, rtol=1e-12)
 
 
@@ -175,7 +176,7 @@ def test_shut_valve_is_adiabatic_compression():
 
     zs = jax.jit(lambda: rollout(f, jnp.array([0.0, 3e5, 2e5]), jnp.zeros((4000, 0)), 5e-4))()
     V1, V2 = pn.chamber_volumes(ACT, pn.piston_position(ACT, q2_of(zs[:, 0])))
-    inv1, inv2 = zs[:, 1] * V1**ACT.k, zs[:, 2] * V2**ACT.k
+    inv1, inv2 = zs[:, 1] * V1**ACT.chambers.k, zs[:, 2] * V2**ACT.chambers.k
     assert float(jnp.ptp(zs[:, 1]) / 3e5) > 0.1  # the motion really compresses the gas
     np.testing.assert_allclose(inv1, inv1[0], rtol=1e-9)
     np.testing.assert_allclose(inv2, inv2[0], rtol=1e-9)
@@ -193,21 +194,21 @@ def test_matched_force_law_error_decays_as_exp_minus_kp_t():
         return jnp.stack([jnp.ones_like(t), P1d, P2d])
 
     dt = 1e-4
-    n = int(4.0 / ACT.kp / dt)
+    n = int(4.0 / ACT.loop.kp / dt)
     zs = jax.jit(lambda: rollout(f, jnp.array([0.0, P10, P20]), jnp.zeros((n, 0)), dt))()
     t, e = zs[:, 0], pn.piston_force(ACT, zs[:, 1], zs[:, 2]) - F_d
     # unsaturated throughout, so the law is exact
     x = pn.piston_position(ACT, q2_of(t))
     u = pn.force_law(ACT, x, pn.piston_velocity(ACT, q2_of(t), q2dot_of(t)), zs[:, 1], zs[:, 2], F_d)
-    assert float(jnp.max(jnp.abs(u))) < ACT.valve_max
+    assert float(jnp.max(jnp.abs(u))) < ACT.loop.valve_max
     tau_fit = -1.0 / np.polyfit(np.asarray(t), np.log(np.asarray(e)), 1)[0]
-    assert abs(tau_fit * ACT.kp - 1.0) < 0.05
-    np.testing.assert_allclose(e, e0 * jnp.exp(-ACT.kp * t), rtol=1e-6)
+    assert abs(tau_fit * ACT.loop.kp - 1.0) < 0.05
+    np.testing.assert_allclose(e, e0 * jnp.exp(-ACT.loop.kp * t), rtol=1e-6)
 
 
 def test_without_feed_forward_the_motion_disturbs_the_force():
     q2_of, q2dot_of = _prescribed_motion(amplitude=0.2, w=6.0)
-    no_ff = dataclasses.replace(ACT, kv=0.0)
+    no_ff = with_actuator(ACT, kv=0.0)
     P10, P20 = pn.pressures_for_force(no_ff, 50.0)
 
     def f(z, _):
@@ -228,22 +229,22 @@ def test_valve_cannot_push_pressures_past_supply_or_exhaust():
         return jnp.stack(pn.pressure_rates(ACT, q2, 0.0, z[0], z[1], 1e5))
 
     zs = jax.jit(lambda: rollout(f, jnp.array([3e5, 3e5]), jnp.zeros((20000, 0)), 1e-4))()
-    assert float(zs[:, 0].max()) <= ACT.Ps * (1 + 1e-12)
-    assert float(zs[:, 1].min()) >= ACT.P0 * (1 - 1e-12)
-    np.testing.assert_allclose(zs[-1], [ACT.Ps, ACT.P0], rtol=1e-3)
+    assert float(zs[:, 0].max()) <= ACT.chambers.Ps * (1 + 1e-12)
+    assert float(zs[:, 1].min()) >= ACT.chambers.P0 * (1 - 1e-12)
+    np.testing.assert_allclose(zs[-1], [ACT.chambers.Ps, ACT.chambers.P0], rtol=1e-3)
     x = pn.piston_position(ACT, q2)
     u = pn.valve_command(ACT, x, 0.0, zs[:, 0], zs[:, 1], 1e5)
-    assert float(jnp.max(jnp.abs(u))) <= ACT.valve_max
+    assert float(jnp.max(jnp.abs(u))) <= ACT.loop.valve_max
     # mass flows follow eq. (8) away from the port pressures
     m1, m2 = pn.valve_mass_flows(ACT, 0.3, 3e5, 3e5)
-    np.testing.assert_allclose([m1, m2], [0.3 * ACT.c1, -0.3 * ACT.c1], rtol=1e-14)
+    np.testing.assert_allclose([m1, m2], [0.3 * ACT.chambers.c1, -0.3 * ACT.chambers.c1], rtol=1e-14)
 
 
 def test_force_bandwidth_is_kp_over_two_pi_and_matches_a_sine_sweep():
     bw = pn.force_bandwidth(ACT)
-    np.testing.assert_allclose(bw.hz, ACT.kp / (2 * math.pi), rtol=1e-9)
+    np.testing.assert_allclose(bw.hz, ACT.loop.kp / (2 * math.pi), rtol=1e-9)
     np.testing.assert_allclose(bw.dc_gain, 1.0, rtol=1e-9)
-    assert np.sort(np.abs(np.asarray(bw.poles)))[1] == pytest.approx(ACT.kp, rel=1e-9)
+    assert np.sort(np.abs(np.asarray(bw.poles)))[1] == pytest.approx(ACT.loop.kp, rel=1e-9)
     assert float(bw.full_power_amplitude) > 10.0  # N: a usable large-signal range
 
     # independent check: drive the nonlinear pressure dynamics with a small sine at the

@@ -178,7 +178,7 @@ def test_spong_upright_gains():
     A, B = _spong_upright()
     res = lqr(A, B, np.eye(4), 1.0)
     K = np.asarray(res.K)[0]
-    # Published gains are ~1.6% off an exact solve (DESIGN.md); 2% of the largest entry.
+    # Published gains are ~1.6% off an exact solve (docs/conventions.md); 2% of the largest entry.
     assert np.max(np.abs(K - SPONG_K)) <= 0.02 * np.max(np.abs(SPONG_K))
     K_ref, S_ref = _scipy_lqr(A, B, np.eye(4), np.eye(1))
     assert _rel(res.K, K_ref) <= _RTOL

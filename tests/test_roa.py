@@ -2,12 +2,14 @@
 retirement identical to full-horizon runs, the default step against a quarter
 step, sharding, configs and the CLI."""
 
+import dataclasses
 import json
 import math
 import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -15,11 +17,16 @@ import numpy as np
 import pytest
 
 import jaxacrobot.model as model
+from jaxacrobot._pytree import pytree
 from jaxacrobot.cli import PAPER_CONFIGS, main, paper_configs_dir
-from jaxacrobot.config import DEFAULT_DT, ConfigError, load_roa_config, parse_roa_config
 from jaxacrobot.control.controllers import LinearController, StateFeedback, closed_loop
-from jaxacrobot.roa import Criteria, GridSpec, certify, make_grid, offsets_deg, run_roa, sweep
+from jaxacrobot.drivers.roa import RoaSpec, run_roa, setup
+from jaxacrobot.model.plant import Plant
+from jaxacrobot.roa import DEFAULT_DT, Criteria, GridSpec, certify, make_grid, offsets_deg, sweep
 from jaxacrobot.sim import rollout
+from jaxacrobot.spec import ConfigError, load, load_toml
+
+from helpers import REGRESSION, sha
 
 DATA = Path(__file__).parent / "data"
 SPONG_K = [-242.52, -96.33, -104.59, -49.05]
@@ -44,7 +51,7 @@ def test_grid_inclusive_and_indexed_q1_q2():
 
 def _brute_force(p, controller, x0s, dt, horizon, tol_deg, lim_deg):
     """Independent classifier: full rollouts, then the criteria on the whole trajectory."""
-    F = closed_loop(lambda x, u: model.dynamics(p, x, u), controller, 4)
+    F = closed_loop(model.TorquePlant(p), controller)
     n = int(round(horizon / dt))
     run = jax.jit(jax.vmap(lambda x0: rollout(lambda s, _: F(s), x0, jnp.zeros((n, 0)), dt)))
     xs = np.asarray(run(jnp.asarray(x0s)))
@@ -63,8 +70,8 @@ def test_sweep_matches_brute_force_including_velocities():
     conv_ref, div_ref = _brute_force(p, c, x0s, dt, horizon, 5.0, 720.0)
     assert 0 < conv_ref.sum() < 48 and div_ref.sum() > 0  # the batch exercises every outcome
     crit = Criteria(horizon, 5.0, 720.0)
-    for cert in (None, certify(model.dynamics, p, c, c.x_eq, dt=dt, tolerance_deg=5.0)):
-        res = sweep(model.dynamics, p, c, x0s, dt=dt, criteria=crit, certificate=cert, slots=8, chunk=10)
+    for cert in (None, certify(model.TorquePlant(p), c, c.x_eq, dt=dt, tolerance_deg=5.0)):
+        res = sweep(model.TorquePlant(p), c, x0s, dt=dt, criteria=crit, certificate=cert, slots=8, chunk=10)
         np.testing.assert_array_equal(res.converged, conv_ref)
         np.testing.assert_array_equal(res.diverged, div_ref)
         assert np.all(res.decided_s <= horizon + 1e-12)
@@ -74,7 +81,7 @@ def test_sweep_matches_brute_force_including_velocities():
 def test_nonfinite_is_a_per_sample_flag():
     p, c = _spong_controller()
     x0s = np.array([np.asarray(c.x_eq), np.asarray(c.x_eq) + [0, 0, 1e150, -1e150]])
-    res = sweep(model.dynamics, p, c, x0s, dt=0.01, criteria=Criteria(1.0, 5.0, 720.0))
+    res = sweep(model.TorquePlant(p), c, x0s, dt=0.01, criteria=Criteria(1.0, 5.0, 720.0))
     assert res.converged.tolist() == [True, False] and res.diverged.tolist() == [False, True]
 
 
@@ -85,9 +92,9 @@ def test_dynamic_controller_equals_static_feedback():
                            c.x_eq, c.u_eq)
     g = make_grid(np.asarray(c.x_eq), GridSpec((-60, 60, 20), (-60, 60, 20)))
     crit = Criteria(3.0, 5.0, 720.0)
-    a = sweep(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit)
-    b = sweep(model.dynamics, p, dyn, g.x0, dt=0.002, criteria=crit,
-              certificate=certify(model.dynamics, p, dyn, c.x_eq, dt=0.002, tolerance_deg=5.0))
+    a = sweep(model.TorquePlant(p), c, g.x0, dt=0.002, criteria=crit)
+    b = sweep(model.TorquePlant(p), dyn, g.x0, dt=0.002, criteria=crit,
+              certificate=certify(model.TorquePlant(p), dyn, c.x_eq, dt=0.002, tolerance_deg=5.0))
     np.testing.assert_array_equal(a.converged, b.converged)
     np.testing.assert_array_equal(a.diverged, b.diverged)
 
@@ -102,11 +109,11 @@ def test_suspended_runs_resume_exactly(monkeypatch):
     p, c = _spong_controller()
     g = make_grid(np.asarray(c.x_eq), GridSpec((-90, 90, 15), (-90, 90, 15)))
     crit = Criteria(3.0, 5.0, 720.0)
-    cert = certify(model.dynamics, p, c, c.x_eq, dt=0.002, tolerance_deg=5.0)
+    cert = certify(model.TorquePlant(p), c, c.x_eq, dt=0.002, tolerance_deg=5.0)
     monkeypatch.setattr(sweep_module, "_slice", lambda steps, chunk: steps)
-    ref = sweep(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit, certificate=cert, slots=16, chunk=10)
+    ref = sweep(model.TorquePlant(p), c, g.x0, dt=0.002, criteria=crit, certificate=cert, slots=16, chunk=10)
     monkeypatch.setattr(sweep_module, "_slice", lambda steps, chunk: chunk)
-    many = sweep(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit, certificate=cert, slots=16, chunk=10)
+    many = sweep(model.TorquePlant(p), c, g.x0, dt=0.002, criteria=crit, certificate=cert, slots=16, chunk=10)
     assert 0 < ref.converged.sum() < g.x0.shape[0] and np.any(ref.decided_s > 0.5)  # runs span many slices
     np.testing.assert_array_equal(many.converged, ref.converged)
     np.testing.assert_array_equal(many.diverged, ref.diverged)
@@ -125,12 +132,12 @@ def test_float32_sweep_resumes_suspended_runs():
         "p = model.spong(); x, u = model.upright(p)\n"
         "c = StateFeedback(jnp.asarray([-242.52, -96.33, -104.59, -49.05]), x, u)\n"
         "x0 = np.asarray(x) + np.array([[0.0, 0, 0, 0], [0.02, 0, 0, 0], [0, 0.02, 0, 0], [2.0, 0, 0, 0]])\n"
-        "r = sweep(model.dynamics, p, c, x0, dt=0.002, criteria=Criteria(4.0, 5.0, 720.0))\n"
+        "r = sweep(model.TorquePlant(p), c, x0, dt=0.002, criteria=Criteria(4.0, 5.0, 720.0))\n"
         "assert r.converged.tolist() == [True, True, True, False], r\n"
         "assert r.diverged.tolist() == [False, False, False, True], r\n"
         "assert np.allclose(r.decided_s[:3], 4.0), r\n"
         "try:\n"
-        "    sweep(model.dynamics, p, c, x0, dt=1e-6, criteria=Criteria(20.0, 5.0, 720.0))\n"
+        "    sweep(model.TorquePlant(p), c, x0, dt=1e-6, criteria=Criteria(20.0, 5.0, 720.0))\n"
         "    raise SystemExit('no error for 2e7 float32 steps')\n"
         "except ValueError as e:\n"
         "    assert str(e).startswith('dt:'), e\n"
@@ -141,21 +148,31 @@ def test_float32_sweep_resumes_suspended_runs():
     assert done.returncode == 0, done.stderr[-2000:]
 
 
+@pytree
+@dataclasses.dataclass(frozen=True)
+class _WithIntegrator(Plant):
+    """Spong's Acrobot with a decoupled integrator as a fifth state."""
+
+    params: object
+    n_states: ClassVar[int] = 5
+    state_names: ClassVar[tuple] = ("q1", "q2", "q1dot", "q2dot", "s")
+    fidelity: ClassVar[str] = "ideal"
+
+    def vector_field(self, x, u):
+        return jnp.concatenate([model.dynamics(self.params, x[:4], u), 0.0 * x[4:]])
+
+
 def test_certify_rejects_a_neutral_mode():
     # a decoupled integrator (eigenvalue 0, like the pneumatic plant's conserved air
     # mass) admits no strictly decreasing quadratic Lyapunov function
     p, c = _spong_controller()
-
-    def plant(params, x, u):
-        return jnp.concatenate([model.dynamics(params, x[:4], u), 0.0 * x[4:]])
-
     x_eq = np.concatenate([np.asarray(c.x_eq), [0.3]])
-    assert certify(plant, p, c, x_eq, dt=0.002, tolerance_deg=5.0) is None
-    assert certify(model.dynamics, p, c, c.x_eq, dt=0.002, tolerance_deg=5.0) is not None
+    assert certify(_WithIntegrator(p), c, x_eq, dt=0.002, tolerance_deg=5.0) is None
+    assert certify(model.TorquePlant(p), c, c.x_eq, dt=0.002, tolerance_deg=5.0) is not None
 
 
 def _paper_config(name):
-    return load_roa_config(paper_configs_dir() / f"{name}.toml")
+    return load_toml(RoaSpec, paper_configs_dir() / f"{name}.toml")
 
 
 @pytest.fixture(scope="module")
@@ -175,14 +192,19 @@ def test_default_step_equals_quarter_step(paper_maps, name):
 
 
 @pytest.mark.parametrize("name", PAPER_CONFIGS)
-def test_early_retirement_equals_full_horizon(paper_maps, name):
-    cfg = _paper_config(name)
-    p = cfg.model.build()
-    from jaxacrobot.roa import build_controller
+def test_paper_maps_bit_identical_to_0_1(paper_maps, name):
+    # counts and converged / diverged bits of jaxacrobot 0.1.0 (tests/test_regression.py)
+    ref, doc = REGRESSION["roa"][name], paper_maps[name]
+    assert (doc["count"], sha(doc["converged"]), sha(doc["diverged"])) == (
+        ref["count"], ref["converged_sha"], ref["diverged_sha"])
 
-    c = build_controller(cfg, p)
-    g = make_grid(np.asarray(c.x_eq))
-    full = sweep(model.dynamics, p, c, g.x0, dt=cfg.sim.dt, certificate=None)
+
+@pytest.mark.parametrize("name", PAPER_CONFIGS)
+def test_early_retirement_equals_full_horizon(paper_maps, name):
+    spec = _paper_config(name)
+    s = setup(spec)
+    g = make_grid(s.x_eq)
+    full = sweep(s.plant, s.controller, g.x0, dt=spec.sim.dt, certificate=None)
     doc = paper_maps[name]
     np.testing.assert_array_equal(np.array(doc["converged"]).ravel(), full.converged)
     np.testing.assert_array_equal(np.array(doc["diverged"]).ravel(), full.diverged)
@@ -202,12 +224,12 @@ def test_paper_maps_identical_under_the_cli_compiler_options(paper_maps, tmp_pat
         "import jax\n"
         "jax.config.update('jax_enable_x64', True)\n"
         "from jaxacrobot.cli import paper_configs_dir\n"
-        "from jaxacrobot.config import load_roa_config\n"
-        "from jaxacrobot.roa import run_roa\n"
+        "from jaxacrobot.drivers.roa import RoaSpec, run_roa\n"
+        "from jaxacrobot.spec import load_toml\n"
         "ref = json.loads(open(sys.argv[1]).read())\n"
         "bad = []\n"
         "for name, want in ref.items():\n"
-        "    doc = run_roa(load_roa_config(paper_configs_dir() / f'{name}.toml'))\n"
+        "    doc = run_roa(load_toml(RoaSpec, paper_configs_dir() / f'{name}.toml'))\n"
         "    bad += [f'{name}.{k}' for k in want if doc[k] != want[k]]\n"
         "print(json.dumps({'bad': bad, 'flags': __import__('os').environ['XLA_FLAGS']}))\n"
     )
@@ -231,16 +253,16 @@ def test_compile_ahead_compiles_the_program_the_sweep_runs():
     p, c = _spong_controller()
     g = make_grid(np.asarray(c.x_eq), GridSpec((-90, 90, 30), (-60, 60, 30)))  # a shape no other test uses
     crit = Criteria(1.5, 5.0, 720.0)
-    plan = sweep_module._plan(model.dynamics, p, c, g.x0, 0.002, crit, None, None, None, 50, False, None)
+    plan = sweep_module._plan(model.TorquePlant(p), c, g.x0, 0.002, crit, None, None, None, 50, False, None)
     assert plan.fn._cache_size() == 0
-    compile_ahead(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit).result()
+    compile_ahead(model.TorquePlant(p), c, g.x0, dt=0.002, criteria=crit).result()
     assert plan.fn._cache_size() == 1
-    cert = certify(model.dynamics, p, c, c.x_eq, dt=0.002, tolerance_deg=5.0)
-    res = sweep(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit, certificate=cert)
+    cert = certify(model.TorquePlant(p), c, c.x_eq, dt=0.002, tolerance_deg=5.0)
+    res = sweep(model.TorquePlant(p), c, g.x0, dt=0.002, criteria=crit, certificate=cert)
     assert plan.fn._cache_size() == 1
-    ref = sweep(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit, certificate=cert, slots=7)
+    ref = sweep(model.TorquePlant(p), c, g.x0, dt=0.002, criteria=crit, certificate=cert, slots=7)
     np.testing.assert_array_equal(res.converged, ref.converged)
-    assert compile_ahead(model.dynamics, p, c, g.x0, dt=0.002, criteria=crit).done()  # nothing left to compile
+    assert compile_ahead(model.TorquePlant(p), c, g.x0, dt=0.002, criteria=crit).done()  # nothing left to compile
 
 
 def test_two_devices_give_the_identical_map(tmp_path):
@@ -255,10 +277,10 @@ def test_two_devices_give_the_identical_map(tmp_path):
         "p = model.wheeled(0.625); x, u = model.upright(p)\n"
         "c = StateFeedback(jnp.array([196.9, 147.8, 119.4, 70.4]), x, u)\n"
         "g = make_grid(np.asarray(x), GridSpec((-180, 180, 20), (-180, 180, 20)))\n"
-        "cert = certify(model.dynamics, p, c, x, dt=0.002, tolerance_deg=5.0)\n"
+        "cert = certify(model.TorquePlant(p), c, x, dt=0.002, tolerance_deg=5.0)\n"
         "kw = dict(dt=0.002, criteria=Criteria(5.0, 5.0, 720.0), certificate=cert)\n"
-        "a = sweep(model.dynamics, p, c, g.x0, devices=1, **kw)\n"
-        "b = sweep(model.dynamics, p, c, g.x0, devices=2, **kw)\n"
+        "a = sweep(model.TorquePlant(p), c, g.x0, devices=1, **kw)\n"
+        "b = sweep(model.TorquePlant(p), c, g.x0, devices=2, **kw)\n"
         "print(json.dumps({'n': len(jax.devices()), 'devices': b.devices, 'same': bool(\n"
         "    np.array_equal(a.converged, b.converged) and np.array_equal(a.diverged, b.diverged)\n"
         "    and np.array_equal(a.decided_s, b.decided_s)), 'count': a.count}))\n"
@@ -308,14 +330,14 @@ def _with(section, key, value):
 )
 def test_bad_configs_name_the_key(doc, key):
     with pytest.raises(ConfigError) as info:
-        parse_roa_config(doc)
+        load(RoaSpec, doc)
     assert str(info.value).startswith(key), str(info.value)
 
 
 def test_lqr_config_and_defaults():
-    cfg = parse_roa_config({"model": {"preset": "spong"}, "controller": {"kind": "lqr"}})
+    cfg = load(RoaSpec, {"model": {"preset": "spong"}, "controller": {"kind": "lqr"}})
     assert cfg.sim.dt == DEFAULT_DT and cfg.criteria.horizon_s == 20.0 and cfg.controller.R == 1.0
-    assert np.allclose(cfg.controller.Q, np.eye(4))
+    assert cfg.controller.Q == (1.0, 1.0, 1.0, 1.0) and cfg.sim.early_retirement
 
 
 _TINY = """
@@ -385,15 +407,15 @@ def test_progress_reports_are_monotone_and_end_complete(monkeypatch):
     g = make_grid(np.asarray(c.x_eq), GridSpec((-90, 90, 30), (-90, 90, 30)))
     calls = []
     # a compile_ahead warm-up reports under no sweep's tag: nobody hears it
-    sweep_module.compile_ahead(model.dynamics, p, c, g.x0, dt=0.002, criteria=Criteria(2.0, 5.0, 720.0), slots=8,
+    sweep_module.compile_ahead(model.TorquePlant(p), c, g.x0, dt=0.002, criteria=Criteria(2.0, 5.0, 720.0), slots=8,
                                chunk=10, progress=True).result()
     assert calls == []
-    res = sweep(model.dynamics, p, c, g.x0, dt=0.002, criteria=Criteria(2.0, 5.0, 720.0), slots=8, chunk=10,
+    res = sweep(model.TorquePlant(p), c, g.x0, dt=0.002, criteria=Criteria(2.0, 5.0, 720.0), slots=8, chunk=10,
                 progress=lambda done, total: calls.append((done, total)))
     assert sweep_module._progress_sinks == {}
     n = g.x0.shape[0]
     assert calls[-1] == (n, n) and all(total == n for _, total in calls)
     assert any(done < n for done, _ in calls)  # intermediate reports from the loop
     assert all(a <= b for (a, _), (b, _) in zip(calls, calls[1:]))
-    ref = sweep(model.dynamics, p, c, g.x0, dt=0.002, criteria=Criteria(2.0, 5.0, 720.0), slots=8, chunk=10)
+    ref = sweep(model.TorquePlant(p), c, g.x0, dt=0.002, criteria=Criteria(2.0, 5.0, 720.0), slots=8, chunk=10)
     np.testing.assert_array_equal(res.converged, ref.converged)

@@ -19,8 +19,9 @@ import numpy as np
 import pytest
 
 import jaxacrobot.model as model
+from helpers import with_actuator
+from jaxacrobot.control.designs import PAPER_Q5, PAPER_R5, gain_schedule, robot_lqr, scheduled_gain
 from jaxacrobot.model import pneumatic as pn
-
 from jaxacrobot.sim import rollout
 
 RESULT = os.path.join(os.path.dirname(__file__), "..", "experiments", "results", "robot_fit", "result.json")
@@ -29,7 +30,7 @@ K5_PAPER = np.array([[46.0, 64.0, 25.5, 15.7, 3.5], [49.0, 68.6, 25.2, 16.0, 3.7
 
 
 # one compiled design function for the whole file (robot_lqr traces jacfwd + the Riccati solve)
-_lqr = jax.jit(model.robot_lqr, static_argnums=2)
+_lqr = jax.jit(robot_lqr, static_argnums=2)
 
 
 @pytest.fixture(scope="module")
@@ -56,17 +57,21 @@ def test_equilibrium_residual_and_stroke(p):
     # link 2's centre of mass above joint 2: the balancing branch
     assert bool(jnp.all(jnp.sin(x_eq[:, 0] + x_eq[:, 1]) > 0))
     act = p.actuator
-    assert bool(jnp.all((x_eq[:, 1] > act.q2_min) & (x_eq[:, 1] < act.q2_max)))
+    assert bool(jnp.all((x_eq[:, 1] > act.linkage.q2_min) & (x_eq[:, 1] < act.linkage.q2_max)))
     x = pn.piston_position(act, x_eq[:, 1])
-    assert bool(jnp.all((x > 0) & (x < act.stroke)))
-    # the lag and pneumatic plants are at rest there too
+    assert bool(jnp.all((x > 0) & (x < act.linkage.stroke)))
+    # the lag and pneumatic plants are at rest there too, at their own set points
     for fid in ("lag", "pneumatic"):
-        f, n = model.plant_vector_field(p, fid)
+        plant = model.make_plant(p, fid)
+        n = plant.n_states
         for i in (0, 15, 30):
-            z = model.plant_state(p, fid, x_eq[i], tau_eq[i])
+            z = plant.lift(x_eq[i], tau_eq[i])
             assert z.shape == (n,)
             scale = 1.0 if fid == "lag" else 1e5  # Pa/s for the pressures
-            assert float(jnp.max(jnp.abs(f(z, tau_eq[i])) / jnp.array([1, 1, 1, 1, scale, scale][:n]))) <= 1e-9
+            assert float(jnp.max(jnp.abs(plant.vector_field(z, tau_eq[i])) / jnp.array([1, 1, 1, 1, scale, scale][:n]))) <= 1e-9
+        z_eq, u_eq = plant.set_point(q1s[15])
+        np.testing.assert_allclose(z_eq, plant.lift(x_eq[15], tau_eq[15]), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(u_eq, tau_eq[15], rtol=1e-12)
 
 
 def test_equilibrium_matches_wheeled_closed_form_and_is_differentiable():
@@ -97,14 +102,19 @@ def test_no_equilibrium_raises_or_gives_nan():
 
 def test_plant_vector_field_shapes_and_errors(p):
     for fid, n in (("ideal", 4), ("lag", 5), ("pneumatic", 6)):
-        f, m = model.plant_vector_field(p, fid)
-        assert m == n == model.state_size(fid)
-        x = model.plant_state(p, fid, jnp.array([0.8, 0.4, 0.1, -0.2]), 1.0)
-        assert f(x, 1.0).shape == (n,)
+        plant = model.make_plant(p, fid)
+        assert plant.n_states == n == len(plant.state_names) == model.PlantSpec(fid).n_states
+        x = plant.lift(jnp.array([0.8, 0.4, 0.1, -0.2]), 1.0)
+        assert plant.vector_field(x, 1.0).shape == (n,)
+        # a batch in the trailing axes (the tuning surrogate's layout) equals the vmapped field
+        xs = jnp.stack([x, x + 0.01, x - 0.02], axis=1)
+        us = jnp.array([1.0, 0.5, -0.3])
+        np.testing.assert_array_equal(plant.vector_field(xs, us),
+                                      jax.vmap(plant.vector_field, in_axes=(1, 0), out_axes=1)(xs, us))
     with pytest.raises(ValueError, match="fidelity"):
-        model.plant_vector_field(p, "hydraulic")
+        model.make_plant(p, "hydraulic")
     with pytest.raises(ValueError, match="actuator"):
-        model.plant_vector_field(model.spong(), "lag")
+        model.make_plant(model.spong(), "lag")
 
 
 def test_pneumatic_plant_reproduces_torque_lag_when_unsaturated(p5):
@@ -114,21 +124,23 @@ def test_pneumatic_plant_reproduces_torque_lag_when_unsaturated(p5):
     design = _lqr(p5, q1, "lag")
     law = lambda z5: design.u_eq - design.K @ (z5 - design.x_eq)
     x0 = design.x_eq[:4] + jnp.array([0.03, -0.03, 0.0, 0.0])
-    f5, _ = model.plant_vector_field(p5, "lag")
-    f6, _ = model.plant_vector_field(p5, "pneumatic")
+    f5 = model.TorqueLagPlant(p5).vector_field
+    pneumatic = model.PneumaticPlant(p5)
+    f6 = pneumatic.vector_field
     act = p5.actuator
 
     def lag_state(z6):  # the pneumatic state seen as the lag state
-        return jnp.append(z6[:4], model.joint_torque(p5, "pneumatic", z6, 0.0))
+        return jnp.append(z6[:4], pneumatic.joint_torque(z6, 0.0))
 
     n, dt = 3000, 1e-3
     z5 = jax.jit(lambda: rollout(lambda z, _: f5(z, law(z)), jnp.append(x0, design.u_eq), jnp.zeros((n, 0)), dt))()
     z6 = jax.jit(lambda: rollout(lambda z, _: f6(z, law(lag_state(z))),
-                                 model.plant_state(p5, "pneumatic", x0, design.u_eq), jnp.zeros((n, 0)), dt))()
+                                 pneumatic.lift(x0, design.u_eq), jnp.zeros((n, 0)), dt))()
     u_v = jax.vmap(lambda z: pn.force_law(act, pn.piston_position(act, z[1]), pn.piston_velocity(act, z[1], z[3]),
                                            z[4], z[5], law(lag_state(z)) / pn.moment_arm(act, z[1])))(z6)
-    assert float(jnp.max(jnp.abs(u_v))) < act.valve_max
-    assert float(jnp.max(jnp.abs(z6[:, 4:] - jnp.clip(z6[:, 4:], act.P0 + act.p_band, act.Ps - act.p_band)))) == 0.0
+    ch = act.chambers
+    assert float(jnp.max(jnp.abs(u_v))) < act.loop.valve_max
+    assert float(jnp.max(jnp.abs(z6[:, 4:] - jnp.clip(z6[:, 4:], ch.P0 + ch.p_band, ch.Ps - ch.p_band)))) == 0.0
     np.testing.assert_allclose(z6[:, :4], z5[:, :4], atol=1e-7)
     np.testing.assert_allclose(jax.vmap(lag_state)(z6)[:, 4], z5[:, 4], atol=1e-6)
     # and the design balances: the 0.03 rad offset has shrunk tenfold after 3 s
@@ -145,7 +157,7 @@ def test_robot_lqr_matches_python_control_and_the_paper(p5):
         saved = json.load(fh)
     for i, q1 in enumerate(SET_POINTS):
         d = _lqr(p5, q1, "lag")
-        K_ref, _, _ = ct.lqr(np.asarray(d.A), np.asarray(d.B), np.diag(model.PAPER_Q5), model.PAPER_R5)
+        K_ref, _, _ = ct.lqr(np.asarray(d.A), np.asarray(d.B), np.diag(PAPER_Q5), PAPER_R5)
         np.testing.assert_allclose(d.K, K_ref[0], rtol=1e-8)
         assert bool(d.ok) and bool(jnp.all(d.poles.real < 0))
         # the fit's recorded residual, and the printed gains to within it
@@ -155,8 +167,8 @@ def test_robot_lqr_matches_python_control_and_the_paper(p5):
         act = p5.actuator
         c = d.u_eq * pn.moment_arm_slope(act, d.x_eq[1]) / pn.moment_arm(act, d.x_eq[1])
         np.testing.assert_allclose(d.A[4, 3], c, rtol=1e-10)
-        np.testing.assert_allclose(d.A[4, 4], -act.kp, rtol=1e-12)
-    d4 = model.robot_lqr(p5, SET_POINTS[1], "ideal", Q=[1.0, 2.0, 0.5, 0.1], R=0.3)
+        np.testing.assert_allclose(d.A[4, 4], -act.loop.kp, rtol=1e-12)
+    d4 = robot_lqr(p5, SET_POINTS[1], "ideal", Q=[1.0, 2.0, 0.5, 0.1], R=0.3)
     K_ref, _, _ = ct.lqr(np.asarray(d4.A), np.asarray(d4.B), np.diag([1.0, 2.0, 0.5, 0.1]), 0.3)
     np.testing.assert_allclose(d4.K, K_ref[0], rtol=1e-8)
     assert d4.K.shape == (4,)
@@ -164,16 +176,16 @@ def test_robot_lqr_matches_python_control_and_the_paper(p5):
 
 def test_gain_schedule_interpolates_designs(p5):
     grid = jnp.radians(jnp.array([30.0, 40.0, 50.0, 60.0]))
-    sched = model.gain_schedule(p5, grid, "lag")
+    sched = gain_schedule(p5, grid, "lag")
     assert sched.K.shape == (4, 5) and bool(jnp.all(sched.ok))
     for i in range(4):
-        K, x_eq, u_eq = model.scheduled_gain(sched, grid[i])
+        K, x_eq, u_eq = scheduled_gain(sched, grid[i])
         np.testing.assert_allclose(K, _lqr(p5, grid[i], "lag").K, rtol=1e-9)
         np.testing.assert_allclose(x_eq, sched.x_eq[i], rtol=1e-12)
-    K_mid, _, _ = model.scheduled_gain(sched, 0.5 * (grid[1] + grid[2]))
+    K_mid, _, _ = scheduled_gain(sched, 0.5 * (grid[1] + grid[2]))
     np.testing.assert_allclose(K_mid, 0.5 * (sched.K[1] + sched.K[2]), rtol=1e-12)
     with pytest.raises(ValueError, match="increasing"):
-        model.gain_schedule(p5, grid[::-1])
+        gain_schedule(p5, grid[::-1])
 
 
 def test_robot_preset_matches_fit_result(p):
@@ -185,7 +197,7 @@ def test_robot_preset_matches_fit_result(p):
     assert p.I1 == pytest.approx(fitted["m1"] * fitted["k1"] ** 2, rel=1e-5)
     assert p.I2 == pytest.approx(fitted["m2"] * fitted["k2"] ** 2, rel=1e-5)
     assert model.ROBOT_KP_5STATE == pytest.approx(fitted["kp"], rel=1e-5)
-    assert p.actuator.kp == pytest.approx(2 * math.pi * 10.0)
+    assert p.actuator.loop.kp == pytest.approx(2 * math.pi * 10.0)
     assert float(pn.force_bandwidth(p.actuator).hz) == pytest.approx(10.0, rel=1e-6)
 
 
@@ -223,13 +235,8 @@ def test_identify_com_recovers_parameters_within_three_sigma(p):
 
 
 def test_robot_lqr_refuses_a_balance_pose_outside_the_cylinder_range():
-    import dataclasses
-    import math
-
-    from jaxacrobot import model
-
     p = model.robot()
-    narrow = dataclasses.replace(p, actuator=dataclasses.replace(p.actuator, q2_min=0.6, q2_max=1.2))
+    narrow = dataclasses.replace(p, actuator=with_actuator(p.actuator, q2_min=0.6, q2_max=1.2))
     with pytest.raises(ValueError, match=r"^q1: .*outside the cylinder's working range"):
-        model.robot_lqr(narrow, math.radians(45.0), "ideal")
-    model.robot_lqr(p, math.radians(45.0), "ideal")  # q2 = 23.3 deg is inside [-11.5, 68.8] deg
+        robot_lqr(narrow, math.radians(45.0), "ideal")
+    robot_lqr(p, math.radians(45.0), "ideal")  # q2 = 23.3 deg is inside [-11.5, 68.8] deg

@@ -6,7 +6,10 @@ import numpy as np
 import pytest
 
 from jaxacrobot.cli import main
-from jaxacrobot.config import ConfigError, parse_roa_config
+from jaxacrobot.drivers.roa import RoaSpec, setup
+from jaxacrobot.spec import ConfigError, load
+
+_WEIGHTS = {4: "Q = [0.848, 0.307, 0.511, 0.0]\nR = 0.1", 5: "Q = [15.0, 15.0, 1.0, 1.0, 1.0]\nR = 0.1"}
 
 _BASE = """
 name = "robot_tiny"
@@ -17,8 +20,8 @@ q1_deg = 45.0
 [plant]
 fidelity = "FID"
 [controller]
-kind = "robot_lqr"
-states = STATES
+kind = "lqr"
+WEIGHTS
 [grid]
 q1_deg = [-60, 60, 30]
 q2_deg = [-60, 60, 30]
@@ -32,12 +35,13 @@ dt = 0.001
 @pytest.mark.parametrize("fidelity,states", [("ideal", 4), ("lag", 5), ("pneumatic", 4), ("pneumatic", 5)])
 def test_robot_roa_and_response_per_fidelity(tmp_path, fidelity, states):
     cfg = tmp_path / "r.toml"
-    cfg.write_text(_BASE.replace("FID", fidelity).replace("STATES", str(states)))
+    cfg.write_text(_BASE.replace("FID", fidelity).replace("WEIGHTS", _WEIGHTS[states]))
     out = tmp_path / "roa"
     assert main(["roa", str(cfg), "--out", str(out)]) == 0
     doc = json.loads((out / "roa.json").read_text())
     assert doc["plant"] == {"fidelity": fidelity, "states": {"ideal": 4, "lag": 5, "pneumatic": 6}[fidelity],
                             "mass_scale": 1.0, "inertia_scale": 1.0}
+    assert doc["design"]["kind"] == "lqr" and len(doc["design"]["Q"]) == states and doc["design"]["R"] == 0.1
     conv = np.array(doc["converged"])
     assert conv.shape == (5, 5) and conv[2, 2] == 1  # the set point itself balances
     np.testing.assert_allclose(doc["set_point_deg"][0], 45.0)
@@ -54,17 +58,17 @@ def test_robot_roa_and_response_per_fidelity(tmp_path, fidelity, states):
     [
         (lambda s: s.replace("[setpoint]\nq1_deg = 45.0\n", ""), "setpoint.q1_deg"),
         (lambda s: s.replace('fidelity = "FID"', 'fidelity = "hydraulic"'), "plant.fidelity"),
-        (lambda s: s.replace("FID", "ideal").replace("STATES", "5"), "controller.states"),
-        (lambda s: s.replace("STATES", "7"), "controller.states"),
+        (lambda s: s.replace("FID", "ideal").replace("WEIGHTS", _WEIGHTS[5]), "controller.Q"),
+        (lambda s: s.replace("WEIGHTS", "Q = [1.0, 1.0, 1.0]"), "controller.Q"),
         (lambda s: s.replace('preset = "robot"', 'preset = "wheeled"\nr = 0.6'), "setpoint.q1_deg"),
     ],
 )
 def test_bad_robot_configs_name_the_key(edit, key):
     import tomllib
 
-    text = edit(_BASE).replace("FID", "lag").replace("STATES", "4")
+    text = edit(_BASE).replace("FID", "lag").replace("WEIGHTS", _WEIGHTS[4])
     with pytest.raises(ConfigError) as info:
-        parse_roa_config(tomllib.loads(text))
+        load(RoaSpec, tomllib.loads(text))
     assert str(info.value).startswith(key), str(info.value)
 
 
@@ -89,29 +93,27 @@ def test_5state_lqr_on_the_pneumatic_plant_measures_torque_from_pressures():
     from jaxacrobot import model
     from jaxacrobot.control.controllers import Measured
     from jaxacrobot.model.equilibria import equilibrium
-    from jaxacrobot.model.robot import joint_torque, plant_state, torque_measurement
-    from jaxacrobot.roa.experiment import build_controller
+    from jaxacrobot.model.plant import PneumaticPlant, TorqueLagPlant, torque_measurement
 
     p = model.robot()
-    cfg = parse_roa_config({"model": {"preset": "robot"}, "setpoint": {"q1_deg": 45.0},
-                            "plant": {"fidelity": "pneumatic"}, "controller": {"kind": "robot_lqr", "states": 5}})
-    c = build_controller(cfg, p)
+    lqr5 = {"kind": "lqr", "Q": [15.0, 15.0, 1.0, 1.0, 1.0], "R": 0.1}
+    spec = {"model": {"preset": "robot"}, "setpoint": {"q1_deg": 45.0}, "controller": lqr5}
+    c = setup(load(RoaSpec, {**spec, "plant": {"fidelity": "pneumatic"}})).controller
     assert isinstance(c, Measured) and c.x_eq.shape == (4,)
-    lag = build_controller(parse_roa_config({**{"model": {"preset": "robot"}, "setpoint": {"q1_deg": 45.0},
-                                                "plant": {"fidelity": "lag"},
-                                                "controller": {"kind": "robot_lqr", "states": 5}}}), p)
+    lag = setup(load(RoaSpec, {**spec, "plant": {"fidelity": "lag"}})).controller
+    pneumatic, lagged = PneumaticPlant(p), TorqueLagPlant(p)
     x4, tau = equilibrium(p, np.radians(45.0))
     rng = np.random.default_rng(0)
     for _ in range(5):
         dx = jnp.asarray(rng.normal(0, 0.1, 4))
         t = float(tau) + rng.normal(0, 0.5)
-        xp = plant_state(p, "pneumatic", x4 + dx, t)
-        xl = plant_state(p, "lag", x4 + dx, t)
+        xp = pneumatic.lift(x4 + dx, t)
+        xl = lagged.lift(x4 + dx, t)
         y = torque_measurement(p, xp)
-        np.testing.assert_allclose(float(y[4]), float(joint_torque(p, "pneumatic", xp, 0.0)), rtol=1e-12)
+        np.testing.assert_allclose(float(y[4]), float(pneumatic.joint_torque(xp, 0.0)), rtol=1e-12)
         np.testing.assert_allclose(np.asarray(y), np.asarray(xl), rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(float(c.output(jnp.zeros(0), xp)), float(lag.output(jnp.zeros(0), xl)),
                                    rtol=1e-9)
     # batched (structure-of-arrays) states, as sweeps pass them
-    xb = jnp.stack([plant_state(p, "pneumatic", x4, tau)] * 3, axis=1)
+    xb = jnp.stack([pneumatic.lift(x4, tau)] * 3, axis=1)
     assert c.output(jnp.zeros((0, 3)), xb).shape == (3,)

@@ -16,14 +16,15 @@ import pytest
 
 from jaxacrobot import model
 from jaxacrobot.cli import main
-from jaxacrobot.config import ConfigError, HinfSpec, PlantConfig, parse_roa_config, to_toml
 from jaxacrobot.control.controllers import LinearController, closed_loop
+from jaxacrobot.control.designs import Hinf, design_hinf, hinf_controller, reduce_design
 from jaxacrobot.control.hinf import hinf_norm, lower_lft
+from jaxacrobot.control.weights import Weights
+from jaxacrobot.drivers.roa import RoaSpec, run_roa, setup
+from jaxacrobot.drivers.synth import SynthSpec
 from jaxacrobot.model.equilibria import equilibrium
-from jaxacrobot.model.mechanics import dynamics
-from jaxacrobot.model.robot import lag_dynamics, plant_state
-from jaxacrobot.roa.experiment import build_controller, run_roa
-from jaxacrobot.synth import design_hinf, hinf_controller, parse_synth_config
+from jaxacrobot.model.plant import PlantSpec, make_plant
+from jaxacrobot.spec import ConfigError, dump, load, to_toml
 
 TINY = {
     "name": "tiny",
@@ -55,14 +56,15 @@ def p():
 
 @pytest.fixture(scope="module")
 def design(p):
-    return design_hinf(p, HinfSpec(order=8))
+    return design_hinf(p, Hinf(order=8))
 
 
-def _max_re(p, f, fidelity, K, q1_deg):
+def _max_re(p, fidelity, K, q1_deg):
     x4, tau = equilibrium(p, math.radians(q1_deg))
-    x_eq = plant_state(p, fidelity, x4, tau)
+    plant = make_plant(p, fidelity)
+    x_eq = plant.lift(x4, tau)
     c = LinearController(*K, x4, tau)
-    F = closed_loop(lambda x, u: f(p, x, u), c, x_eq.shape[0])
+    F = closed_loop(plant, c)
     xi = jnp.concatenate([x_eq, jnp.zeros(c.state_size)])
     assert float(jnp.max(jnp.abs(F(xi)))) < 1e-9  # the set point is an equilibrium of the loop
     return float(np.max(np.linalg.eigvals(np.asarray(jax.jacfwd(F)(xi))).real))
@@ -90,22 +92,27 @@ def test_design_stabilizes_lag_plant_over_the_range(p, design):
     loop at every set point of the range; fh = 5 Hz does not (the reason for the default)."""
     for q in (30.0, 45.0, 60.0):
         for K in (design.full, design.reduced):
-            assert _max_re(p, dynamics, "ideal", K, q) < -0.5
-            assert _max_re(p, lag_dynamics, "lag", K, q) < -0.5
-    fast = design_hinf(p, HinfSpec(fh=5.0))
-    assert _max_re(p, lag_dynamics, "lag", fast.full, 45.0) > 0
+            assert _max_re(p, "ideal", K, q) < -0.5
+            assert _max_re(p, "lag", K, q) < -0.5
+    fast = design_hinf(p, Hinf(weights=Weights(fh=5.0)))
+    assert _max_re(p, "lag", fast.full, 45.0) > 0
 
 
-def test_design_is_memoized(p, design):
-    assert design_hinf(p, HinfSpec(order=8)) is design
-    assert design_hinf(p, HinfSpec()).full is design.full  # the reduction reuses the synthesis
+def test_reduction_reuses_the_synthesis(p, design):
+    full = design_hinf(p, Hinf())
+    np.testing.assert_array_equal(full.full[0], design.full[0])
+    again = reduce_design(full, 8)
+    assert again.spec == Hinf(order=8) and again.gamma == design.gamma
+    np.testing.assert_array_equal(again.reduced[0], design.reduced[0])
 
 
 def test_hinf_config_builds_a_linear_controller(p, design):
-    cfg = parse_roa_config({"model": {"preset": "robot"}, "setpoint": {"q1_deg": 30.0},
-                            "plant": {"fidelity": "lag"}, "controller": {"kind": "hinf", "order": 8}})
-    c = build_controller(cfg, p)
+    spec = load(RoaSpec, {"model": {"preset": "robot"}, "setpoint": {"q1_deg": 30.0},
+                          "plant": {"fidelity": "lag"}, "controller": {"kind": "hinf", "order": 8}})
+    s = setup(spec)
+    c = s.controller
     assert isinstance(c, LinearController) and c.state_size == 8
+    assert s.synthesis["gamma"] == design.gamma
     x4, tau = equilibrium(p, math.radians(30.0))
     np.testing.assert_allclose(np.asarray(c.x_eq), np.asarray(x4), atol=1e-14)
     assert float(c.u_eq) == pytest.approx(float(tau), abs=1e-12)
@@ -114,11 +121,11 @@ def test_hinf_config_builds_a_linear_controller(p, design):
     # the resolved config round-trips through TOML
     import tomllib
 
-    assert parse_roa_config(tomllib.loads(to_toml(cfg))) == cfg
+    assert load(RoaSpec, tomllib.loads(to_toml(dump(spec)))) == spec
 
 
 @pytest.mark.parametrize("patch, key", [
-    ({"controller": {"kind": "hinf", "fh": -1.0}}, "controller.fh"),
+    ({"controller": {"kind": "hinf", "weights": {"fh": -1.0}}}, "controller.weights.fh"),
     ({"controller": {"kind": "hinf", "order": 19}}, "controller.order"),
     ({"controller": {"kind": "hinf", "q1_range_deg": [60, 30]}}, "controller.q1_range_deg"),
     ({"controller": {"kind": "hinf", "points": 1}}, "controller.points"),
@@ -130,18 +137,21 @@ def test_hinf_config_errors_name_the_key(patch, key):
     doc = {"model": {"preset": "robot"}, "setpoint": {"q1_deg": 45.0}, "controller": {"kind": "hinf"}}
     doc.update(patch)
     with pytest.raises(ConfigError, match=f"^{key}"):
-        parse_roa_config(doc)
+        load(RoaSpec, doc)
+
+
+_LQR4 = {"kind": "lqr", "Q": [0.848, 0.307, 0.511, 0.0], "R": 0.1}
 
 
 def test_model_error_scales_the_simulated_plant(p):
-    q = PlantConfig("lag", 1.2, 0.8).perturb(p)
+    q = PlantSpec("lag", 1.2, 0.8).perturb(p)
     assert (q.m1, q.m2, q.I1, q.I2) == pytest.approx((1.2 * p.m1, 1.2 * p.m2, 0.8 * p.I1, 0.8 * p.I2))
     assert (q.l1, q.lc2, q.r) == (p.l1, p.lc2, p.r)
-    assert PlantConfig("lag").perturb(p) is p
-    base = {"model": {"preset": "robot"}, "setpoint": {"q1_deg": 45.0}, "controller": {"kind": "robot_lqr"},
+    assert PlantSpec("lag").perturb(p) is p
+    base = {"model": {"preset": "robot"}, "setpoint": {"q1_deg": 45.0}, "controller": _LQR4,
             "grid": {"q1_deg": [0, 0, 10], "q2_deg": [-40, 40, 40]}, "criteria": {"horizon_s": 0.5}}
-    nominal = run_roa(parse_roa_config(base))
-    heavy = run_roa(parse_roa_config({**base, "plant": {"mass_scale": 1.5, "inertia_scale": 1.5}}))
+    nominal = run_roa(load(RoaSpec, base))
+    heavy = run_roa(load(RoaSpec, {**base, "plant": {"mass_scale": 1.5, "inertia_scale": 1.5}}))
     assert heavy["plant"]["mass_scale"] == 1.5
     assert heavy["controller"]["K"] == nominal["controller"]["K"]  # designed on the model
     assert heavy["certificate"] is None  # the set point is no equilibrium of the wrong plant
@@ -155,32 +165,32 @@ def test_rest_reference_counts_where_the_loop_balances():
     against the rest point the same runs converge."""
     doc = {"model": {"preset": "robot"}, "setpoint": {"q1_deg": 45.0},
            "plant": {"fidelity": "lag", "mass_scale": 1.2, "inertia_scale": 1.2},
-           "controller": {"kind": "robot_lqr"}, "grid": {"q1_deg": [-10, 10, 10], "q2_deg": [0, 0, 10]},
+           "controller": _LQR4, "grid": {"q1_deg": [-10, 10, 10], "q2_deg": [0, 0, 10]},
            "criteria": {"horizon_s": 8.0}}
-    at_set_point = run_roa(parse_roa_config(doc))
-    at_rest = run_roa(parse_roa_config({**doc, "criteria": {"horizon_s": 8.0, "reference": "rest"}}))
+    at_set_point = run_roa(load(RoaSpec, doc))
+    at_rest = run_roa(load(RoaSpec, {**doc, "criteria": {"horizon_s": 8.0, "reference": "rest"}}))
     eq = at_set_point["closed_loop_equilibrium"]
     assert eq["found"] and eq["max_real_eig"] < 0 and -5.5 < eq["q1_offset_deg"] < -5.0
     assert at_set_point["count"] == 0 and at_set_point["criteria"]["reference_used"] == "set_point"
     assert at_rest["count"] == 3 and at_rest["criteria"]["reference_used"] == "rest"
     assert at_rest["certificate"] is not None  # certified at the rest point
     with pytest.raises(ConfigError, match="^criteria.reference"):
-        parse_roa_config({**doc, "criteria": {"reference": "origin"}})
+        load(RoaSpec, {**doc, "criteria": {"reference": "origin"}})
 
 
 def test_synth_config_errors():
     with pytest.raises(ConfigError, match="^evaluate.fidelities"):
-        parse_synth_config({**TINY, "evaluate": {"fidelities": ["hydraulic"]}})
+        load(SynthSpec, {**TINY, "evaluate": {"fidelities": ["hydraulic"]}})
     with pytest.raises(ConfigError, match="^evaluate.model_errors"):
-        parse_synth_config({**TINY, "evaluate": {"model_errors": [[1.2]]}})
+        load(SynthSpec, {**TINY, "evaluate": {"model_errors": [[1.2]]}})
     with pytest.raises(ConfigError, match="^setpoint"):
-        parse_synth_config({**TINY, "setpoint": {"q1_deg": 45.0}})
+        load(SynthSpec, {**TINY, "setpoint": {"q1_deg": 45.0}})
     with pytest.raises(ConfigError, match="^controller.kind"):
-        parse_synth_config({**TINY, "controller": {"kind": "robot_lqr"}})
+        load(SynthSpec, {**TINY, "controller": {"kind": "lqr"}})
     with pytest.raises(ConfigError, match="^controller.order"):
-        parse_synth_config({**TINY, "controller": {"kind": "hinf", "order": 8}})
+        load(SynthSpec, {**TINY, "controller": {"kind": "hinf", "order": 8}})
     with pytest.raises(ConfigError, match="^evaluate.speed"):
-        parse_synth_config({**TINY, "evaluate": {"speed": 1}})
+        load(SynthSpec, {**TINY, "evaluate": {"speed": 1}})
 
 
 def test_synth_cli_writes_controller_maps_and_plots(tmp_path, design, capsys):
@@ -189,10 +199,11 @@ def test_synth_cli_writes_controller_maps_and_plots(tmp_path, design, capsys):
     out = tmp_path / "out"
     assert main(["synth", str(cfg), "--out", str(out)]) == 0
     doc = json.loads((out / "controller.json").read_text())
-    assert doc["format"] == "jaxacrobot.hinf_controller" and doc["version"] == 1
-    np.testing.assert_allclose(np.array(doc["controller"]["Ak"]), design.full[0], rtol=1e-12, atol=1e-12)
+    assert doc["format"] == "jaxacrobot.hinf_controller" and doc["version"] == 2
+    np.testing.assert_allclose(np.array(doc["controller"]["A"]), design.full[0], rtol=1e-12, atol=1e-12)
+    assert doc["controller"]["kind"] == "linear"
     assert doc["reduced"]["order"] == 8 and doc["gamma"] == pytest.approx(design.gamma, rel=1e-12)
-    assert doc["weights"]["fh"] == 2.0 and len(doc["generalized_plant"]["A"]) == 19
+    assert doc["design"]["weights"]["fh"] == 2.0 and len(doc["generalized_plant"]["A"]) == 19
     assert doc["set_points"][0]["q1_deg"] == 45.0
     summary = json.loads((out / "summary.json").read_text())
     cases = {r["case"] for r in summary["maps"]}
@@ -231,26 +242,25 @@ def test_synth_cli_bad_config_exits_2_and_writes_nothing(tmp_path, capsys):
 
 def test_hinf_export_artifact(tmp_path, p):
     """An H-infinity config exports a runtime artifact with the controller's matrices."""
-    from jaxacrobot.export import export_from_config
+    from jaxacrobot.drivers.export import export_from_spec
 
-    cfg = parse_roa_config({"model": {"preset": "robot"}, "setpoint": {"q1_deg": 45.0},
-                            "plant": {"fidelity": "pneumatic"}, "controller": {"kind": "hinf", "order": 8}})
-    doc = export_from_config(cfg, dt=0.001)
+    spec = load(RoaSpec, {"model": {"preset": "robot"}, "setpoint": {"q1_deg": 45.0},
+                          "plant": {"fidelity": "pneumatic"}, "controller": {"kind": "hinf", "order": 8}})
+    doc = export_from_spec(spec, dt=0.001)
     assert doc["controller"]["kind"] == "linear" and len(doc["controller"]["A"]) == 8
-    assert dataclasses.asdict(cfg.controller.hinf)["order"] == 8
+    assert spec.controller.order == 8
 
 
 def test_shipped_configs_parse():
     from pathlib import Path
 
-    from jaxacrobot.config import load_roa_config
-    from jaxacrobot.synth import load_synth_config
+    from jaxacrobot.spec import load_toml
 
-    cfg = load_synth_config(Path(__file__).parents[1] / "experiments/configs/hinf_robot.toml")
-    assert cfg.base.controller.hinf.fh == 2.0 and cfg.evaluate.reduced_order == 8
+    cfg = load_toml(SynthSpec, Path(__file__).parents[1] / "experiments/configs/hinf_robot.toml")
+    assert cfg.controller.weights.fh == 2.0 and cfg.evaluate.reduced_order == 8
     assert cfg.evaluate.set_points_deg == (30.0, 45.0, 60.0)
     for q in (30, 45, 60):
-        c = load_roa_config(Path(__file__).parents[1] / f"experiments/configs/robot_q{q}_lqr5_pneumatic.toml")
+        c = load_toml(RoaSpec, Path(__file__).parents[1] / f"experiments/configs/robot_q{q}_lqr5_pneumatic.toml")
         assert (c.controller.states, c.plant.fidelity) == (5, "pneumatic")
 
 
@@ -269,6 +279,10 @@ def test_export_from_a_tune_result(tmp_path, capsys):
     assert a.actuator.mode == "torque"
     assert main(["export", str(src), "--out", str(tmp_path / "y.json"), "--reduced"]) == 2
     assert "--reduced" in capsys.readouterr().err
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps({k: v for k, v in doc.items() if k not in ("format", "version")}))
+    assert main(["export", str(old), "--out", str(tmp_path / "o.json")]) == 2
+    assert "a tune result of version 1" in capsys.readouterr().err
     bad = tmp_path / "bad.json"
     bad.write_text("{\"a\": 1}")
     assert main(["export", str(bad), "--out", str(tmp_path / "z.json")]) == 2

@@ -11,29 +11,31 @@ import numpy as np
 import pytest
 
 import jaxacrobot.model as model
-from jaxacrobot.config import ConfigError
+from helpers import central_differences
 from jaxacrobot.control.controllers import StateFeedback
+from jaxacrobot.control.designs import LQR, Hinf
+from jaxacrobot.control.weights import Weights
+from jaxacrobot.drivers.tune import TuneSpec, build_problem, main
+from jaxacrobot.model.plant import Saturated, TorquePlant, soft_saturate
 from jaxacrobot.roa import Criteria, GridSpec, make_grid
+from jaxacrobot.spec import ConfigError, dump, load, load_toml, to_toml
 from jaxacrobot.tune import (
+    Candidate,
     Constraint,
     Goal,
-    LQRParametrization,
+    HinfSynthesisOptions,
     OptimizerSpec,
-    PlantParams,
+    Parametrization,
     Problem,
-    RadiusBounds,
     SurrogateSpec,
+    Variable,
+    evaluate_fn,
     exact_count,
-    main,
     optimize,
-    parse_tune_config,
-    saturated_dynamics,
-    smooth_saturated_dynamics,
-    soft_saturate,
-    tune_to_toml,
     value_and_grad_fn,
 )
-from jaxacrobot.tune.optimize import evaluate_fn
+
+_LQR_VARIABLES = tuple(Variable(f"controller.{n}") for n in ("R", "Q[0]", "Q[2]", "Q[1]", "Q[3]"))
 
 SPONG_K = [-242.52, -96.33, -104.59, -49.05]
 
@@ -52,19 +54,10 @@ def _wheel_problem():
     end-to-end config builds the same problem.
     """
     p = model.wheeled(0.7)
-    par = LQRParametrization(p, radius=RadiusBounds(0.5, 0.9))
-    return Problem(par, Constraint(torque_limit_Nm=20.0, gain_norm_max=300.0), Goal("min_radius", 0.9),
+    par = Parametrization(Candidate(model=p, controller=LQR()),
+                          _LQR_VARIABLES + (Variable("model.r", "bounded", 0.5, 0.9),))
+    return Problem(par, Constraint(torque_limit_Nm=20.0, gain_norm_max=300.0), Goal("minimize", "model.r", 0.9),
                    _small_grid(p), SurrogateSpec(0.02, 1.0, 10))
-
-
-def _central_differences(f, theta, T, lam, h):
-    """d loss / d theta[name] by central differences of the evaluation ``f``, per parameter."""
-    out = {}
-    for name in theta:
-        up = dict(theta, **{name: theta[name] + h})
-        dn = dict(theta, **{name: theta[name] - h})
-        out[name] = (float(f(up, T, lam).loss) - float(f(dn, T, lam).loss)) / (2 * h)
-    return out
 
 
 def test_surrogate_gradient_matches_central_differences():
@@ -74,17 +67,18 @@ def test_surrogate_gradient_matches_central_differences():
     # Reverse mode (through the checkpointed chunks) equals forward mode to rounding.
     prob = _wheel_problem()
     # numpy inputs, as the optimizer passes them (one compile-cache entry for the suite)
-    theta = {k: np.asarray(v) for k, v in prob.parametrization.init().items()}
+    theta = tuple(np.asarray(v) for v in prob.parametrization.init())
     T, lam = np.asarray(5.0), np.asarray([0.3, 0.2])
     f = evaluate_fn(prob)
     ev, g_fwd = value_and_grad_fn(prob, "forward")(theta, T, lam)
     _, g_rev = value_and_grad_fn(prob, "reverse")(theta, T, lam)
     assert 0 < float(ev.soft) < 1 and float(ev.diverged) == 0
-    scale = max(abs(float(g_fwd[k])) for k in theta)
+    scale = max(abs(float(g)) for g in g_fwd)
     assert scale > 1e-3
-    for name, fd in _central_differences(f, theta, T, lam, h=1e-5).items():
-        assert abs(float(g_fwd[name]) - fd) <= 1e-6 * scale, (name, float(g_fwd[name]), fd)
-        assert abs(float(g_rev[name]) - float(g_fwd[name])) <= 1e-9 * scale, name
+    for i, fd in enumerate(central_differences(f, theta, T, lam, h=1e-5)):
+        name = prob.parametrization.names[i]
+        assert abs(float(g_fwd[i]) - fd) <= 1e-6 * scale, (name, float(g_fwd[i]), fd)
+        assert abs(float(g_rev[i]) - float(g_fwd[i])) <= 1e-9 * scale, name
 
 
 def test_no_nan_when_most_of_the_grid_diverges():
@@ -93,29 +87,31 @@ def test_no_nan_when_most_of_the_grid_diverges():
     # blows up. R = 1e4 asks for the least gain (|K| ~ 270): the large offsets are flung
     # round and spin out. Frozen runs must leave loss and gradient finite, in both modes.
     p = model.spong()
-    par = LQRParametrization(p, tune_q=(), tune_R=True)
+    par = Parametrization(Candidate(model=p, controller=LQR()), (Variable("controller.R"),))
     x0s = _small_grid(p, step=45, span=180)
     prob = Problem(par, Constraint(gain_norm_max=300.0), Goal(), x0s, SurrogateSpec(0.02, 4.0, 20, speed_limit=50.0))
     for gradient in ("forward", "reverse"):
         vg = value_and_grad_fn(prob, gradient)
         for R, T in ((1e-4, 2.0), (1e4, 2.0), (1e4, 0.05)):
-            ev, g = vg({"log_R": jnp.asarray(math.log(R))}, jnp.asarray(T), jnp.asarray([1.0]))
+            ev, g = vg((jnp.asarray(math.log(R)),), jnp.asarray(T), jnp.asarray([1.0]))
             assert float(ev.diverged) > 0.9, (gradient, R)
             assert all(np.all(np.isfinite(np.asarray(v))) for v in jax.tree_util.tree_leaves(ev))
-            assert all(np.isfinite(float(v)) for v in g.values()), (gradient, R, T)
+            assert all(np.isfinite(float(v)) for v in g), (gradient, R, T)
 
 
 def test_torque_limited_plants_saturate():
     p = model.spong()
     x = jnp.array([[1.2, 1.5], [0.3, -0.4], [0.5, 0.0], [-1.0, 2.0]])  # (4, batch 2)
     L = 5.0
-    pp = PlantParams(p, jnp.asarray(L), jnp.asarray(8.0))
     u = jnp.array([40.0, -3.0])
-    np.testing.assert_array_equal(saturated_dynamics(pp, x, u), model.dynamics(p, x, jnp.array([L, -3.0])))
+    hard = Saturated(TorquePlant(p), L)
+    np.testing.assert_array_equal(hard.vector_field(x, u), model.dynamics(p, x, jnp.array([L, -3.0])))
     # no limit: the clip is the identity
-    free = PlantParams(p, jnp.asarray(math.inf), jnp.asarray(8.0))
-    np.testing.assert_array_equal(saturated_dynamics(free, x, u), model.dynamics(p, x, u))
-    np.testing.assert_array_equal(smooth_saturated_dynamics(free, x, u), model.dynamics(p, x, u))
+    free, free_smooth = Saturated(TorquePlant(p)), Saturated(TorquePlant(p), smooth=True)
+    np.testing.assert_array_equal(free.vector_field(x, u), model.dynamics(p, x, u))
+    np.testing.assert_array_equal(free_smooth.vector_field(x, u), model.dynamics(p, x, u))
+    with pytest.raises(ValueError, match="sharpness"):
+        Saturated(TorquePlant(p), L, True, 3.0)
     # smooth saturation: odd, bounded by the limit, slope 1 at 0, tends to the clip as p grows
     us = jnp.linspace(-50.0, 50.0, 201)
     s = soft_saturate(us, jnp.asarray(L), jnp.asarray(8.0))
@@ -131,8 +127,8 @@ def test_torque_limited_plants_saturate():
     c = StateFeedback(jnp.asarray([196.9, 147.8, 119.4, 70.4]), x_eq, u_eq)
     grid = GridSpec((-20, 20, 10), (0, 0, 10))
     crit = Criteria(5.0, 5.0, 720.0)
-    free_map = exact_count(pw, c, None, grid, crit, 0.005)["converged"].ravel()
-    tight_map = exact_count(pw, c, 1.0, grid, crit, 0.005)["converged"].ravel()
+    free_map = exact_count(Saturated(TorquePlant(pw)), c, x_eq, grid, crit, 0.005)["converged"].ravel()
+    tight_map = exact_count(Saturated(TorquePlant(pw), 1.0), c, x_eq, grid, crit, 0.005)["converged"].ravel()
     np.testing.assert_array_equal(free_map, [True] * 5)
     np.testing.assert_array_equal(tight_map, [False, False, True, False, False])
 
@@ -158,11 +154,21 @@ _BASE = """
 name = "t"
 [model]
 preset = "spong"
-[design]
-tune = ["Q", "R"]
+[controller]
+kind = "lqr"
+[[variable]]
+path = "controller.Q[0]"
+[[variable]]
+path = "controller.R"
 [constraint]
 gain_norm_max = 300.0
 """
+
+
+def _parse(text):
+    import tomllib
+
+    return load(TuneSpec, tomllib.loads(text))
 
 
 @pytest.mark.parametrize("extra, key", [
@@ -172,40 +178,41 @@ gain_norm_max = 300.0
     ("[optimizer]\ngradient = \"sideways\"\n", "optimizer.gradient"),
     ("[surrogate]\nchunk = 7\n", "surrogate.chunk"),
     ("[surrogate]\ndtt = 0.01\n", "surrogate.dtt"),
-    ("[goal]\nkind = \"min_radius\"\n", "goal.kind"),
+    ("[goal]\nkind = \"minimize\"\n", "goal.variable"),
+    ("[goal]\nkind = \"minimize\"\nvariable = \"model.r\"\n", "goal.variable"),
     ("[goal]\ncoverage = 0.9\n", "goal.coverage"),
     ("[verify]\ngrids_deg = [7.0]\n", "verify.grids_deg[0]"),
     ("[random_search]\nsamples = 3\n", "random_search.samples"),
     ("[[baseline]]\nname = \"b\"\nKK = [1, 2, 3, 4]\n", "baseline[0].KK"),
-    ("[[baseline]]\nname = \"b\"\nK = [1, 2, 3]\n", "baseline[0].K"),
-    ("[[baseline]]\nname = \"b\"\nK = [1, 2, 3, 4]\nr = 0.5\n", "baseline[0].r"),
+    ("[[baseline]]\nname = \"b\"\ncontroller = { kind = \"state_feedback\", K = [1, 2, 3] }\n", "baseline[0].controller.K"),
+    ("[[baseline]]\nname = \"b\"\ncontroller = { kind = \"lqr\" }\nset = { \"controller.R\" = 2.0 }\n", "baseline[0].set"),
+    ("[[variable]]\npath = \"model.r\"\nscale = \"bounded\"\nlo = 0.1\nhi = 0.9\n", "variable[2].lo"),
+    ("[[variable]]\npath = \"controller.K\"\n", "variable[2].path"),
+    ("[[variable]]\npath = \"model.m1\"\nscale = \"sideways\"\n", "variable[2].scale"),
 ])
 def test_bad_config_keys_raise_config_error_naming_the_key(extra, key):
-    import tomllib
-
     text = extra[1:] + _BASE if extra.startswith("^") else _BASE + extra  # ^: a top-level key
     with pytest.raises(ConfigError) as err:
-        parse_tune_config(tomllib.loads(text))
+        _parse(text)
     assert str(err.value).startswith(key), str(err.value)
 
 
 def test_bad_config_sections():
-    import tomllib
-
-    bad = _BASE.replace('tune = ["Q", "R"]', 'tune = ["Q", "S"]')
-    with pytest.raises(ConfigError, match=r"^design.tune\[1\]"):
-        parse_tune_config(tomllib.loads(bad))
-    with pytest.raises(ConfigError, match=r"^design.tune"):
-        parse_tune_config(tomllib.loads(_BASE.replace('tune = ["Q", "R"]', 'tune = ["r"]')))
+    with pytest.raises(ConfigError, match=r"^variable\[1\].path"):
+        _parse(_BASE.replace('path = "controller.R"', 'path = "controller.S"'))
+    with pytest.raises(ConfigError, match=r"^variable\[1\].path"):
+        _parse(_BASE.replace('path = "controller.R"', 'path = "controller.Q[0]"'))  # given twice
+    with pytest.raises(ConfigError, match=r"^variable\[0\].scale"):
+        _parse(_BASE.replace('path = "controller.Q[0]"', 'path = "model.r"'))  # log of r = 0
     with pytest.raises(ConfigError, match=r"^constraint"):
-        parse_tune_config(tomllib.loads(_BASE.replace("gain_norm_max = 300.0", "")))
+        _parse(_BASE.replace("gain_norm_max = 300.0", ""))
     with pytest.raises(ConfigError, match=r"^constraint.gain_norm_max"):
-        parse_tune_config(tomllib.loads(_BASE.replace("300.0", "-1.0")))
+        _parse(_BASE.replace("300.0", "-1.0"))
     with pytest.raises(ConfigError, match=r"^model.preset"):
-        parse_tune_config(tomllib.loads(_BASE.replace('"spong"', '"spongg"')))
+        _parse(_BASE.replace('"spong"', '"spongg"'))
     # the resolved config parses back to itself
-    cfg = parse_tune_config(tomllib.loads(_BASE))
-    assert parse_tune_config(tomllib.loads(tune_to_toml(cfg))) == cfg
+    cfg = _parse(_BASE)
+    assert _parse(to_toml(dump(cfg))) == cfg
 
 
 def test_main_rejects_a_bad_config_before_writing(tmp_path):
@@ -222,14 +229,29 @@ name = "tiny"
 [model]
 preset = "wheeled"
 r = 0.7
-[design]
-tune = ["Q", "R", "r"]
-r_bounds = [0.5, 0.9]
+[controller]
+kind = "lqr"
+[[variable]]
+path = "controller.R"
+[[variable]]
+path = "controller.Q[0]"
+[[variable]]
+path = "controller.Q[2]"
+[[variable]]
+path = "controller.Q[1]"
+[[variable]]
+path = "controller.Q[3]"
+[[variable]]
+path = "model.r"
+scale = "bounded"
+lo = 0.5
+hi = 0.9
 [constraint]
 gain_norm_max = 300.0
 torque_limit_Nm = 20.0
 [goal]
-kind = "min_radius"
+kind = "minimize"
+variable = "model.r"
 coverage = 0.9
 bisect_steps = 1
 [surrogate]
@@ -245,18 +267,18 @@ q1_deg = [-30, 30, 30]
 q2_deg = [-30, 30, 30]
 [verify]
 grids_deg = [180.0, 90.0]
+[sim]
 dt = 0.01
 [criteria]
 horizon_s = 2.0
 [[baseline]]
 name = "paper_r0.625"
-K = [196.9, 147.8, 119.4, 70.4]
-r = 0.625
+controller = { kind = "state_feedback", K = [196.9, 147.8, 119.4, 70.4] }
+set = { "model.r" = 0.625 }
 [[baseline]]
 name = "lqr_r0.75"
-Q = [1.0, 1.0, 1.0, 1.0]
-R = 1.0
-r = 0.75
+controller = { kind = "lqr", Q = [1.0, 1.0, 1.0, 1.0], R = 1.0 }
+set = { "model.r" = 0.75 }
 """
 
 
@@ -264,9 +286,7 @@ def test_tiny_end_to_end_run_writes_its_outputs(tmp_path):
     cfg = tmp_path / "tiny.toml"
     cfg.write_text(_TINY)
     out = tmp_path / "out"
-    from jaxacrobot.tune import build_problem, load_tune_config
-
-    assert build_problem(load_tune_config(cfg)) == _wheel_problem()  # shares its compiled functions
+    assert build_problem(load_toml(TuneSpec, cfg)) == _wheel_problem()  # shares its compiled functions
     doc = main(cfg, out)
     names = sorted(p.name for p in out.iterdir())
     assert names == sorted(["config.toml", "history.csv", "history.png", "random_search.csv", "result.json",
@@ -294,11 +314,18 @@ _HINF = """
 name = "h"
 [model]
 preset = "robot"
-[design]
-kind = "hinf"
-tune = ["fc1", "fc2", "fh"]
-[constraint]
+[setpoint]
+q1_deg = 45.0
+[plant]
 fidelity = "lag"
+[controller]
+kind = "hinf"
+[[variable]]
+path = "controller.weights.fc1"
+[[variable]]
+path = "controller.weights.fc2"
+[[variable]]
+path = "controller.weights.fh"
 [grid]
 q1_deg = [-90, 90, 10]
 q2_deg = [-90, 90, 10]
@@ -306,65 +333,54 @@ q2_deg = [-90, 90, 10]
 span_deg = 90.0
 [[baseline]]
 name = "lqr5"
-robot_lqr = 5
+controller = { kind = "lqr", Q = [15.0, 15.0, 1.0, 1.0, 1.0], R = 0.1 }
 """
 
 
 @pytest.mark.parametrize("old, new, key", [
-    ('preset = "robot"', 'preset = "spong"', "design.kind"),          # hinf needs the robot
-    ('fidelity = "lag"', 'torque_limit_Nm = 50.0', "constraint.fidelity"),
-    ('fidelity = "lag"', 'fidelity = "lag"\ngain_norm_max = 100.0', "constraint.gain_norm_max"),
-    ('kind = "hinf"', 'kind = "hinf"\nQ = [1.0, 1.0, 1.0, 1.0]', "design.Q"),
-    ('kind = "hinf"', 'kind = "hinf"\nfh = -2.0', "design.fh"),
-    ('kind = "hinf"', 'kind = "hinf"\nset_point_deg = 95.0', "design.set_point_deg"),
-    ('kind = "hinf"', 'kind = "hinf"\ngamma_range = [5.0, 1.0]', "design.gamma_range"),
-    ('kind = "hinf"', 'kind = "hinf"\nfcc = 1.0', "design.fcc"),
-    ('["fc1", "fc2", "fh"]', '["fc1", "R"]', "design.tune[1]"),
-    ('["fc1", "fc2", "fh"]', '["fh", "fh"]', "design.tune[1]"),
-    ('kind = "hinf"', 'kind = "lqr"', "design.kind"),                 # lqr does not tune the robot
-    ("robot_lqr = 5", "robot_lqr = 3", "baseline[0].robot_lqr"),
-    ("robot_lqr = 5", "K = [1.0, 2.0, 3.0, 4.0]", "baseline[0].K"),
-    ("robot_lqr = 5", "cutoffs = [1.0, 1.0, 2.0]", "baseline[0].cutoffs"),
+    ('preset = "robot"', 'preset = "spong"', "setpoint.q1_deg"),         # the set point is the robot's
+    ('fidelity = "lag"', 'fidelity = "ideal"', "plant.fidelity"),        # H-infinity is tuned on the lag plant
+    ('[verify]', '[constraint]\ngain_norm_max = 100.0\n[verify]', "constraint.gain_norm_max"),
+    ('kind = "hinf"', 'kind = "hinf"\nweights = { fh = -2.0 }', "controller.weights.fh"),
+    ('q1_deg = 45.0', 'q1_deg = 95.0', "setpoint.q1_deg"),
+    ('[verify]', '[synthesis]\ngamma_range = [5.0, 1.0]\n[verify]', "synthesis.gamma_range"),
+    ('kind = "hinf"', 'kind = "hinf"\nfcc = 1.0', "controller.fcc"),
+    ('path = "controller.weights.fc2"', 'path = "controller.R"', "variable[1].path"),
+    ('path = "controller.weights.fc2"', 'path = "controller.weights.fc1"', "variable[1].path"),
+    ("Q = [15.0, 15.0, 1.0, 1.0, 1.0]", "Q = [1.0, 2.0, 3.0]", "baseline[0].controller.Q"),
+    ('{ kind = "lqr", Q = [15.0, 15.0, 1.0, 1.0, 1.0], R = 0.1 }', '{ kind = "hinf", weights = { fh = -1.0 } }',
+     "baseline[0].controller.weights.fh"),
     ("span_deg = 90.0", "span_deg = 200.0", "verify.span_deg"),
 ])
 def test_hinf_config_errors_name_the_key(old, new, key):
-    import tomllib
-
     assert old in _HINF
     with pytest.raises(ConfigError) as err:
-        parse_tune_config(tomllib.loads(_HINF.replace(old, new, 1)))
+        _parse(_HINF.replace(old, new, 1))
     assert str(err.value).startswith(key), str(err.value)
 
 
-def test_hinf_config_round_trip_and_lag_only_with_hinf():
-    import tomllib
-
-    cfg = parse_tune_config(tomllib.loads(_HINF))
-    assert cfg.design.kind == "hinf" and cfg.constraint.fidelity == "lag" and cfg.design.tune == ("fc1", "fc2", "fh")
-    assert parse_tune_config(tomllib.loads(tune_to_toml(cfg))) == cfg
-    with pytest.raises(ConfigError, match=r"^constraint.fidelity"):
-        parse_tune_config(tomllib.loads(_BASE.replace("gain_norm_max = 300.0", 'fidelity = "lag"')))
-    from jaxacrobot.tune.config import load_tune_config
-
-    exp = load_tune_config("experiments/configs/tune_hinf_cutoffs.toml")
-    assert exp.design.kind == "hinf" and exp.verify.span_deg == 90.0
-    assert [b.robot_lqr for b in exp.baselines] == [4, 5]
+def test_hinf_config_round_trip():
+    cfg = _parse(_HINF)
+    assert isinstance(cfg.controller, Hinf) and cfg.plant.fidelity == "lag"
+    assert [v.path for v in cfg.variable] == [f"controller.weights.{n}" for n in ("fc1", "fc2", "fh")]
+    assert _parse(to_toml(dump(cfg))) == cfg
+    exp = load_toml(TuneSpec, "experiments/configs/tune_hinf_cutoffs.toml")
+    assert isinstance(exp.controller, Hinf) and exp.verify.span_deg == 90.0
+    assert [b.controller.states for b in exp.baseline] == [4, 5]
 
 
 @functools.cache
 def _hinf_problem(fh=2.0, gamma=None, span=10, step=10, dt=0.0025, horizon=1.0, chunk=40):
     """The robot at 45 deg on the torque-lag plant, its H-infinity cutoffs tuned (fc1, fc2, fh),
     a small grid around the set point; ``gamma`` fixed (no bisection) or None."""
-    from jaxacrobot.model.robot import plant_state
-    from jaxacrobot.tune.parametrize import HinfCutoffs
-
     p = model.robot()
-    par = HinfCutoffs(p, 45.0, start=(1.0, 1.0, fh, 10.0), tune=("fc1", "fc2", "fh"), gamma=gamma,
-                      gamma_range=(0.5, 50.0), rtol=1e-4)
+    par = Parametrization(Candidate(model=p, controller=Hinf(weights=Weights(fh=fh))),
+                          tuple(Variable(f"controller.weights.{n}") for n in ("fc1", "fc2", "fh")))
     x4, tau = model.equilibrium(p, math.radians(45.0))
-    x5 = np.asarray(plant_state(p, "lag", x4, tau))
+    x5 = np.asarray(model.TorqueLagPlant(p).lift(x4, tau))
     x0s = make_grid(x5, GridSpec((-span, span, step), (-span, span, step))).x0
-    return Problem(par, Constraint(fidelity="lag"), Goal(), x0s, SurrogateSpec(dt, horizon, chunk).validate())
+    return Problem(par, Constraint(), Goal(), x0s, SurrogateSpec(dt, horizon, chunk), q1=math.radians(45.0),
+                   fidelity="lag", synthesis=HinfSynthesisOptions((0.5, 50.0), 1e-4, gamma))
 
 
 def test_hinf_surrogate_gradient_matches_central_differences():
@@ -373,15 +389,15 @@ def test_hinf_surrogate_gradient_matches_central_differences():
     # The level is held at gamma = 2.2 (the default cutoffs' (1 + margin) gamma_opt is 2.19999),
     # so central differences see what autodiff differentiates (dgamma_opt/dtheta is ignored).
     prob = _hinf_problem(gamma=2.2)
-    theta = {k: np.asarray(v) for k, v in prob.parametrization.init().items()}
+    theta = tuple(np.asarray(v) for v in prob.parametrization.init())
     T, lam = np.asarray(5.0), np.zeros(0)
     f = evaluate_fn(prob)
     ev, g = value_and_grad_fn(prob, "forward")(theta, T, lam)
     assert bool(ev.ok) and 0 < float(ev.soft) < 1 and float(ev.diverged) == 0
-    scale = max(abs(float(g[k])) for k in theta)
+    scale = max(abs(float(v)) for v in g)
     assert scale > 1e-4
-    for name, fd in _central_differences(f, theta, T, lam, h=1e-5).items():
-        assert abs(float(g[name]) - fd) <= 1e-5 * scale, (name, float(g[name]), fd)
+    for i, fd in enumerate(central_differences(f, theta, T, lam, h=1e-5)):
+        assert abs(float(g[i]) - fd) <= 1e-5 * scale, (prob.parametrization.names[i], float(g[i]), fd)
 
 
 def test_hinf_no_nan_on_unstable_and_failed_designs():
@@ -392,10 +408,10 @@ def test_hinf_no_nan_on_unstable_and_failed_designs():
     # stay finite.
     for fh, gamma in ((5.0, 1.9), (2.0, 1.0)):
         prob = _hinf_problem(fh=fh, gamma=gamma, span=90, step=90, dt=0.005, horizon=4.0, chunk=50)
-        theta = {k: np.asarray(v) for k, v in prob.parametrization.init().items()}
+        theta = tuple(np.asarray(v) for v in prob.parametrization.init())
         ev, g = value_and_grad_fn(prob, "forward")(theta, np.asarray(0.5), np.zeros(0))
         assert bool(ev.ok) == (gamma > 1.5), (fh, gamma)
         assert all(np.all(np.isfinite(np.asarray(v))) for v in jax.tree_util.tree_leaves(ev)), (fh, gamma)
-        assert all(np.isfinite(float(v)) for v in g.values()), (fh, gamma, g)
+        assert all(np.isfinite(float(v)) for v in g), (fh, gamma, g)
         if not bool(ev.ok):
             assert float(ev.soft) < 0.5  # u = u_eq only: everything off the set point falls

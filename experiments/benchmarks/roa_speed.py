@@ -84,9 +84,8 @@ def main() -> None:
     import jax.numpy as jnp
 
     from jaxacrobot import model
-    from jaxacrobot.config import DEFAULT_DT
     from jaxacrobot.control.controllers import StateFeedback
-    from jaxacrobot.roa import Criteria, GridSpec, certify, compile_ahead, make_grid, sweep
+    from jaxacrobot.roa import DEFAULT_DT, Criteria, GridSpec, certify, compile_ahead, make_grid, sweep
 
     dt = DEFAULT_DT
     crit = Criteria()
@@ -99,9 +98,9 @@ def main() -> None:
         c = StateFeedback(jnp.asarray(SPONG_K), x_eq, u_eq)
         x0 = make_grid(np.asarray(x_eq), spec).x0
         # as `jaxacrobot roa` does: the sweep compiles while the certificate is found
-        compile_ahead(model.dynamics, p, c, x0, dt=dt, criteria=crit, devices=devices)
-        cert = certify(model.dynamics, p, c, x_eq, dt=dt, tolerance_deg=crit.tolerance_deg)
-        res = sweep(model.dynamics, p, c, x0, dt=dt, criteria=crit, certificate=cert, devices=devices)
+        compile_ahead(model.TorquePlant(p), c, x0, dt=dt, criteria=crit, devices=devices)
+        cert = certify(model.TorquePlant(p), c, x_eq, dt=dt, tolerance_deg=crit.tolerance_deg)
+        res = sweep(model.TorquePlant(p), c, x0, dt=dt, criteria=crit, certificate=cert, devices=devices)
         return time.perf_counter() - t0, res
 
     coarse = GridSpec((-180, 180, 10), (-180, 180, 10))

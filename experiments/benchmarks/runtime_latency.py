@@ -47,8 +47,8 @@ class NaiveNumpyRuntime:
     """The same control law written the obvious numpy way (the baseline; no safety checks)."""
 
     def __init__(self, doc):
-        self.x_eq = np.array(doc["set_point"]["x_eq"])
-        self.u_eq = doc["set_point"]["u_eq"]
+        self.x_eq = np.array(doc["controller"]["x_eq"])
+        self.u_eq = doc["controller"]["u_eq"]
         self.lim = doc["limits"]
         c = doc["controller"]
         self.linear = c["kind"] == "linear"
@@ -101,7 +101,7 @@ class NaiveNumpyRuntime:
 
 def _frames(doc, n, seed=0):
     rng = np.random.default_rng(seed)
-    x = doc["set_point"]["x_eq"]
+    x = doc["controller"]["x_eq"]
     i = np.arange(n)
     t = 1.0 + 1e-3 * i
     q1 = x[0] + 0.1 * np.sin(i / 300) + 1e-3 * rng.standard_normal(n)

@@ -32,14 +32,15 @@ import json, os, resource, statistics, sys, time
 import jax
 jax.config.update("jax_enable_x64", True)
 import numpy as np
-from jaxacrobot.tune import build_problem, load_tune_config
+from jaxacrobot.drivers.tune import TuneSpec, build_problem
+from jaxacrobot.spec import load_toml
 from jaxacrobot.tune.objective import constraint_names
 from jaxacrobot.tune.optimize import evaluate_fn, value_and_grad_fn
 
 config, mode, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3])
-cfg = load_tune_config(config)
+cfg = load_toml(TuneSpec, config)
 problem = build_problem(cfg)
-theta = {k: np.asarray(v) for k, v in problem.parametrization.init().items()}
+theta = tuple(np.asarray(v) for v in problem.parametrization.init())
 T = np.asarray(cfg.optimizer.temperature[0])
 lam = np.zeros(len(constraint_names(problem)))
 fn = evaluate_fn(problem) if mode == "objective" else value_and_grad_fn(problem, mode)

@@ -1,17 +1,28 @@
-"""Controllers as pytrees, and the closed loop they make with a plant.
+"""Controllers as pytrees, the closed loop they make with a plant, and their JSON form.
 
-Every controller implements the same small interface, so simulations carry a
-controller state from the start (empty for static state feedback):
+Every controller implements one small interface (:class:`Controller`), so simulations carry
+a controller state from the start (empty for static state feedback):
 
-* ``state_size``: number of controller states (static int).
-* ``initial_state(x)``: controller state at the start of a run, ``(state_size,)``.
-* ``output(z, x)``: the plant input ``u`` (N m for the Acrobot's joint torque).
-* ``state_derivative(z, x)``: ``zdot``.
+* ``state_size``: number of controller states (static int);
+* ``x_eq``, ``u_eq``: the set point of the measured plant states and the holding input;
+* ``initial_state(x)``: controller state at the start of a run, ``(state_size,)``;
+* ``output(z, x)``: the plant input ``u`` (N m for the Acrobot's joint torque);
+* ``state_derivative(z, x)``: ``zdot``;
+* ``direct_gain()``: the static map from the measured deviation to ``u`` (``-K`` of a state
+  feedback, ``D`` of a dynamic controller), whose norm tuning constraints bound.
 
-A controller measures the first ``len(x_eq)`` plant states: the 4 mechanical
-states for a 4-state design, all 5 for a design on the torque-lag model.
-States may carry a trailing batch axis, ``x`` (n_plant, *batch) and ``z``
-(state_size, *batch), the structure-of-arrays layout sweeps use.
+A controller measures the first ``len(x_eq)`` plant states: the 4 mechanical states for a
+4-state design, all 5 for a design on the torque-lag model. States may carry a trailing batch
+axis, ``x`` (n_plant, *batch) and ``z`` (state_size, *batch), the structure-of-arrays layout
+of the tuning surrogate.
+
+:func:`to_dict` / :func:`from_dict` are the one JSON form of a controller, shared by
+``roa.json``, tuning results, ``jaxacrobot synth``'s ``controller.json`` and the runtime
+artifact (whose numpy-only loader, :mod:`jaxacrobot.runtime.artifact`, reads the same keys)::
+
+    {"kind": "state_feedback", "K": [n numbers], "x_eq": [n numbers], "u_eq": number}
+    {"kind": "linear", "A": [[...]], "B": [[...]], "C": [[...]], "D": [[...]],
+     "x_eq": [p numbers], "u_eq": number}
 """
 
 from __future__ import annotations
@@ -19,17 +30,18 @@ from __future__ import annotations
 import dataclasses
 from typing import Callable
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxacrobot._pytree import is_traced, pytree
 from jaxacrobot._types import Array
+from jaxacrobot.spec import FieldError
 
-__all__ = ["StateFeedback", "LinearController", "Measured", "closed_loop"]
+__all__ = ["Controller", "StateFeedback", "LinearController", "Measured", "closed_loop", "to_dict", "from_dict",
+           "CONTROLLER_KINDS"]
 
-
-def _is_concrete(*xs) -> bool:
-    return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(xs))
+#: The ``kind`` values of the JSON form.
+CONTROLLER_KINDS = ("state_feedback", "linear")
 
 
 def _deviation(x: Array, x_eq: Array) -> Array:
@@ -38,28 +50,36 @@ def _deviation(x: Array, x_eq: Array) -> Array:
     return x[:n] - jnp.reshape(x_eq, (n,) + (1,) * (x.ndim - 1))
 
 
-def _register(cls, fields):
-    jax.tree_util.register_pytree_node(
-        cls,
-        lambda c: (tuple(getattr(c, f) for f in fields), None),
-        lambda _, leaves: _bare(cls, fields, leaves),
-    )
-    return cls
+class Controller:
+    """The interface every controller implements (see the module docstring)."""
+
+    x_eq: Array
+    u_eq: Array
+
+    @property
+    def state_size(self) -> int:
+        raise NotImplementedError
+
+    def initial_state(self, x: Array) -> Array:
+        return jnp.zeros((self.state_size,) + x.shape[1:], dtype=x.dtype)
+
+    def output(self, z: Array, x: Array) -> Array:
+        raise NotImplementedError
+
+    def state_derivative(self, z: Array, x: Array) -> Array:
+        raise NotImplementedError
+
+    def direct_gain(self) -> Array:
+        raise NotImplementedError
 
 
-def _bare(cls, fields, leaves):
-    obj = object.__new__(cls)
-    for f, leaf in zip(fields, leaves):
-        object.__setattr__(obj, f, leaf)
-    return obj
-
-
+@pytree
 @dataclasses.dataclass(frozen=True)
-class StateFeedback:
-    """Static state feedback ``u = u_eq - K (x - x_eq)`` (DESIGN.md sign convention).
+class StateFeedback(Controller):
+    """Static state feedback ``u = u_eq - K (x - x_eq)`` (docs/conventions.md sign convention).
 
     Attributes:
-        K: (n,) or (1, n) gain, N m per state unit (rad, rad/s, N m).
+        K: (n,) or (1, n) gain, N m per state unit (rad, rad/s, N m); stored as (n,).
         x_eq: (n,) set point; the controller measures the first n plant states.
         u_eq: holding input at the set point (N m).
     """
@@ -69,21 +89,21 @@ class StateFeedback:
     u_eq: Array
 
     def __post_init__(self):
-        if not _is_concrete(self.K, self.x_eq, self.u_eq):
+        if is_traced(self.K, self.x_eq, self.u_eq):
             return
         K = np.asarray(self.K, dtype=float)
         x_eq = np.asarray(self.x_eq, dtype=float)
         if K.ndim == 2 and K.shape[0] == 1:
             K = K[0]
         if K.ndim != 1:
-            raise ValueError(f"StateFeedback.K: expected shape (n,) or (1, n), got {np.shape(self.K)}")
+            raise FieldError("StateFeedback", "K", f"expected shape (n,) or (1, n), got {np.shape(self.K)}")
         if x_eq.shape != K.shape:
-            raise ValueError(f"StateFeedback.x_eq: expected shape {K.shape} to match K, got {x_eq.shape}")
+            raise FieldError("StateFeedback", "x_eq", f"expected shape {K.shape} to match K, got {x_eq.shape}")
         if np.ndim(self.u_eq) != 0:
-            raise ValueError(f"StateFeedback.u_eq: expected a scalar, got shape {np.shape(self.u_eq)}")
+            raise FieldError("StateFeedback", "u_eq", f"expected a scalar, got shape {np.shape(self.u_eq)}")
         for name, v in (("K", K), ("x_eq", x_eq), ("u_eq", np.asarray(self.u_eq, dtype=float))):
             if not np.all(np.isfinite(v)):
-                raise ValueError(f"StateFeedback.{name}: must be finite")
+                raise FieldError("StateFeedback", name, "must be finite")
         object.__setattr__(self, "K", jnp.asarray(K))
         object.__setattr__(self, "x_eq", jnp.asarray(x_eq))
         object.__setattr__(self, "u_eq", jnp.asarray(float(self.u_eq)))
@@ -91,9 +111,6 @@ class StateFeedback:
     @property
     def state_size(self) -> int:
         return 0
-
-    def initial_state(self, x: Array) -> Array:
-        return jnp.zeros((0,) + x.shape[1:], dtype=x.dtype)
 
     def output(self, z: Array, x: Array) -> Array:
         d = _deviation(x, self.x_eq)
@@ -108,13 +125,16 @@ class StateFeedback:
     def state_derivative(self, z: Array, x: Array) -> Array:
         return z
 
+    def direct_gain(self) -> Array:
+        return -jnp.reshape(self.K, (1, -1))
 
+
+@pytree
 @dataclasses.dataclass(frozen=True)
-class LinearController:
+class LinearController(Controller):
     """Dynamic linear controller, python-control lower-LFT convention ``u = K y``.
 
-    ``y = x[:p] - x_eq`` (p = len(x_eq)), ``zdot = A z + B y``,
-    ``u = u_eq + C z + D y``.
+    ``y = x[:p] - x_eq`` (p = len(x_eq)), ``zdot = A z + B y``, ``u = u_eq + C z + D y``.
 
     Attributes:
         A: (k, k), B: (k, p), C: (1, k), D: (1, p) continuous-time matrices.
@@ -130,16 +150,16 @@ class LinearController:
     u_eq: Array
 
     def __post_init__(self):
-        if not _is_concrete(self.A, self.B, self.C, self.D, self.x_eq, self.u_eq):
+        if is_traced(self.A, self.B, self.C, self.D, self.x_eq, self.u_eq):
             return
         A, B, C, D = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (self.A, self.B, self.C, self.D))
         x_eq = np.asarray(self.x_eq, dtype=float)
         k, p = A.shape[0], x_eq.shape[0]
         for name, m, shape in (("A", A, (k, k)), ("B", B, (k, p)), ("C", C, (1, k)), ("D", D, (1, p))):
             if m.shape != shape:
-                raise ValueError(f"LinearController.{name}: expected shape {shape}, got {m.shape}")
+                raise FieldError("LinearController", name, f"expected shape {shape}, got {m.shape}")
             if not np.all(np.isfinite(m)):
-                raise ValueError(f"LinearController.{name}: must be finite")
+                raise FieldError("LinearController", name, "must be finite")
         for name, m in (("A", A), ("B", B), ("C", C), ("D", D)):
             object.__setattr__(self, name, jnp.asarray(m))
         object.__setattr__(self, "x_eq", jnp.asarray(x_eq))
@@ -149,9 +169,6 @@ class LinearController:
     def state_size(self) -> int:
         return self.A.shape[0]
 
-    def initial_state(self, x: Array) -> Array:
-        return jnp.zeros((self.A.shape[0],) + x.shape[1:], dtype=x.dtype)
-
     def output(self, z: Array, x: Array) -> Array:
         y = _deviation(x, self.x_eq)
         return self.u_eq + (self.C @ z + self.D @ y)[0]
@@ -159,13 +176,13 @@ class LinearController:
     def state_derivative(self, z: Array, x: Array) -> Array:
         return self.A @ z + self.B @ _deviation(x, self.x_eq)
 
+    def direct_gain(self) -> Array:
+        return self.D
 
-_register(StateFeedback, ("K", "x_eq", "u_eq"))
-_register(LinearController, ("A", "B", "C", "D", "x_eq", "u_eq"))
 
-
+@pytree(static=("measure", "n_plant_measured"))
 @dataclasses.dataclass(frozen=True)
-class Measured:
+class Measured(Controller):
     """A controller fed a computed measurement ``y = measure(params, x)`` of the plant state.
 
     For designs whose states are not plant states: the 5-state LQR measures the joint torque
@@ -177,12 +194,13 @@ class Measured:
         params: pytree the measurement needs (e.g. the model parameters).
         measure: ``measure(params, x) -> y``, ``x`` (n_plant, *batch) -> (n_y, *batch);
             static (a module-level function, so sweeps reuse their compiled program).
+        n_plant_measured: leading entries of the inner set point that are plant states.
 
-    ``x_eq`` is the part of the inner set point that is plant states (``n_plant_measured``
-    leading entries), what sweeps pad with and compare link 1 against.
+    ``x_eq`` is the part of the inner set point that is plant states (what sweeps pad with
+    and compare link 1 against).
     """
 
-    inner: object
+    inner: Controller
     params: object
     measure: Callable
     n_plant_measured: int = 4
@@ -194,10 +212,6 @@ class Measured:
     @property
     def u_eq(self) -> Array:
         return self.inner.u_eq
-
-    @property
-    def K(self) -> Array:
-        return self.inner.K
 
     @property
     def state_size(self) -> int:
@@ -212,34 +226,81 @@ class Measured:
     def state_derivative(self, z: Array, x: Array) -> Array:
         return self.inner.state_derivative(z, self.measure(self.params, x))
 
-
-jax.tree_util.register_pytree_node(
-    Measured,
-    lambda c: ((c.inner, c.params), (c.measure, c.n_plant_measured)),
-    lambda aux, ch: Measured(ch[0], ch[1], aux[0], aux[1]),
-)
+    def direct_gain(self) -> Array:
+        return self.inner.direct_gain()
 
 
-def closed_loop(plant: Callable[[Array, Array], Array], controller, n_plant: int) -> Callable[[Array], Array]:
+def closed_loop(plant, controller: Controller) -> Callable[[Array], Array]:
     """Autonomous vector field of plant + controller on ``xi = [x, z]``.
 
     Args:
-        plant: ``f(x, u) -> xdot`` with scalar input ``u``.
-        controller: any controller of this module's interface.
-        n_plant: number of plant states in ``xi``.
+        plant: a :class:`~jaxacrobot.model.plant.Plant` (``vector_field(x, u)``, ``n_states``).
+        controller: a :class:`Controller`.
 
     Returns:
-        ``F(xi) -> xidot``.
+        ``F(xi) -> xidot``, for ``xi`` of shape (n, *batch).
     """
+    n_plant = plant.n_states
 
     def field(xi):
         x, z = xi[:n_plant], xi[n_plant:]
         u = controller.output(z, x)
-        return jnp.concatenate([plant(x, u), controller.state_derivative(z, x)])
+        return jnp.concatenate([plant.vector_field(x, u), controller.state_derivative(z, x)])
 
     def static_field(xi):
         # no controller state: skip the empty slice and concatenation, which cost
         # XLA's CPU fusion ~9x in batched sweeps
-        return plant(xi, controller.output(xi[n_plant:], xi))
+        return plant.vector_field(xi, controller.output(xi[n_plant:], xi))
 
     return static_field if controller.state_size == 0 else field
+
+
+def _matrix(m) -> list:
+    return np.asarray(m, dtype=float).tolist()
+
+
+def to_dict(controller: Controller) -> dict:
+    """The JSON form of a state feedback or linear controller (see the module docstring).
+
+    A :class:`Measured` controller is written as its inner controller, with a ``"measures"``
+    entry naming the measurement function.
+    """
+    if isinstance(controller, Measured):
+        return {**to_dict(controller.inner), "measures": controller.measure.__name__}
+    if isinstance(controller, StateFeedback):
+        body = {"kind": "state_feedback", "K": np.asarray(controller.K, dtype=float).ravel().tolist()}
+    elif isinstance(controller, LinearController):
+        body = {"kind": "linear", **{k: _matrix(getattr(controller, k)) for k in "ABCD"}}
+    else:
+        raise ValueError(f"controller: expected StateFeedback, LinearController or Measured, got "
+                         f"{type(controller).__name__}")
+    return {**body, "x_eq": np.asarray(controller.x_eq, dtype=float).ravel().tolist(),
+            "u_eq": float(controller.u_eq)}
+
+
+def from_dict(doc: dict) -> Controller:
+    """A controller from its JSON form (:func:`to_dict`).
+
+    Raises:
+        ValueError: naming the key (``controller.kind``, ``controller.K``, ...) that is missing
+            or wrong.
+    """
+    if not isinstance(doc, dict):
+        raise ValueError(f"controller: expected an object, got {type(doc).__name__}")
+    kind = doc.get("kind")
+    if kind not in CONTROLLER_KINDS:
+        raise ValueError(f"controller.kind: expected one of {', '.join(CONTROLLER_KINDS)}, got {kind!r}")
+    keys = ("K",) if kind == "state_feedback" else tuple("ABCD")
+    for k in (*keys, "x_eq", "u_eq"):
+        if k not in doc:
+            raise ValueError(f"controller.{k}: missing")
+    try:
+        if kind == "state_feedback":
+            return StateFeedback(np.asarray(doc["K"], dtype=float), np.asarray(doc["x_eq"], dtype=float),
+                                 float(doc["u_eq"]))
+        return LinearController(*(np.asarray(doc[k], dtype=float) for k in "ABCD"),
+                                np.asarray(doc["x_eq"], dtype=float), float(doc["u_eq"]))
+    except FieldError as err:
+        raise ValueError(f"controller.{err.path}: {err.message}") from None
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"controller: {err}") from None

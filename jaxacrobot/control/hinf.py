@@ -52,8 +52,6 @@ References:
     transfer function matrix", Systems & Control Letters 14 (1990).
 """
 
-from __future__ import annotations
-
 import functools
 import math
 from typing import NamedTuple

@@ -28,8 +28,6 @@ References:
     SLICOT AB09MD documentation (stable/unstable splitting).
 """
 
-from __future__ import annotations
-
 from typing import NamedTuple
 
 import jax

@@ -15,7 +15,7 @@ uncertainty; rows 3-4 carry it in every column (the paper's ``a..f``; with joint
 velocity columns vary too and are kept, in the paper's model they are zero).
 
 **Generalized plant** (Sec. V, built from its written equations; the printed table of P has
-misplaced ones, see DESIGN.md errata)::
+misplaced ones, see the errata in docs/conventions.md)::
 
     dx'  = A_mid dx + [0; 0; xi1; xi2] + [db1; db2; 0; 0] + B_mid dtau2
     zeta = A_half[2:4] dx + B_half[2:4] dtau2            (zeta1, zeta2: uncertainty outputs)
@@ -34,8 +34,6 @@ block, of which the paper's ``delta I`` is a special case); :func:`coverage` mea
 well the sampled linearizations fit that structure.
 """
 
-from __future__ import annotations
-
 import functools
 import math
 from typing import NamedTuple
@@ -49,6 +47,7 @@ from jaxacrobot.control.linearize import linearize
 from jaxacrobot.control.weights import Weights, append
 from jaxacrobot.model.equilibria import balance_ratio, equilibrium
 from jaxacrobot.model.params import AcrobotParams
+from jaxacrobot.model.plant import TorquePlant
 
 __all__ = [
     "UncertainLinearization",
@@ -144,7 +143,7 @@ def linearize_family(p: AcrobotParams, q1: ArrayLike) -> tuple[Array, Array]:
 def _linearize_family(p, q1):
     def one(q):
         x_eq, tau_eq = equilibrium(p, q)
-        return linearize(p, x_eq, tau_eq)
+        return linearize(TorquePlant(p), x_eq, tau_eq)
 
     return jax.vmap(one)(q1)
 

@@ -35,7 +35,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxacrobot._pytree import pytree
 from jaxacrobot._types import Scalar
+from jaxacrobot.spec import FieldError
 
 __all__ = [
     "Weights",
@@ -145,6 +147,7 @@ def butterworth(order: int, cutoff_hz: Scalar, kind: str = "low", gain: Scalar =
     return A, B, g * C, g * D
 
 
+@pytree(static=("order1", "order2", "order_h", "order_n"))
 @dataclasses.dataclass(frozen=True)
 class Weights:
     """Weighting filters of the paper's H-infinity design (Sec. V), a JAX pytree.
@@ -166,14 +169,14 @@ class Weights:
         order1, order2, order_h, order_n: filter orders (static ints).
     """
 
-    fc1: Scalar = 1.0
-    fc2: Scalar = 1.0
-    fh: Scalar = 2.0
-    fn: Scalar = 10.0
-    g1: Scalar = 1.0
-    g2: Scalar = 1.0
-    gh: Scalar = 1.0
-    gn: Scalar = 1.0
+    fc1: float = 1.0
+    fc2: float = 1.0
+    fh: float = 2.0
+    fn: float = 10.0
+    g1: float = 1.0
+    g2: float = 1.0
+    gh: float = 1.0
+    gn: float = 1.0
     order1: int = DEFAULT_ORDERS[0]
     order2: int = DEFAULT_ORDERS[1]
     order_h: int = DEFAULT_ORDERS[2]
@@ -183,7 +186,7 @@ class Weights:
         for name in ("order1", "order2", "order_h", "order_n"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 0:
-                raise ValueError(f"Weights.{name}: expected an int >= 0, got {v!r}")
+                raise FieldError("Weights", name, f"expected an int >= 0, got {v!r}")
         for name in ("fc1", "fc2", "fh", "fn", "g1", "g2", "gh", "gn"):
             v = getattr(self, name)
             if isinstance(v, jax.core.Tracer):
@@ -191,7 +194,7 @@ class Weights:
             arr = np.asarray(v, dtype=float)
             if not np.all(np.isfinite(arr)) or not np.all(arr > 0):
                 unit = "Hz" if name.startswith("f") else "gain"
-                raise ValueError(f"Weights.{name}: must be finite and > 0 ({unit}), got {v!r}")
+                raise FieldError("Weights", name, f"must be finite and > 0 ({unit}), got {v!r}")
 
     def low1(self):
         """``w_low1``: (A, B, C, D) low-pass on ``dx1``."""
@@ -213,27 +216,6 @@ class Weights:
     def order(self) -> int:
         """Number of weight states: ``order1 + order2 + order_h + 4 order_n``."""
         return weight_order(self)
-
-
-_DATA = ("fc1", "fc2", "fh", "fn", "g1", "g2", "gh", "gn")
-_META = ("order1", "order2", "order_h", "order_n")
-
-
-def _unflatten_weights(meta, leaves):
-    # Bypass __init__: under transformations leaves may be tracers, None or sentinels.
-    obj = object.__new__(Weights)
-    for name, v in zip(_DATA, leaves):
-        object.__setattr__(obj, name, v)
-    for name, v in zip(_META, meta):
-        object.__setattr__(obj, name, v)
-    return obj
-
-
-jax.tree_util.register_pytree_node(
-    Weights,
-    lambda w: (tuple(getattr(w, f) for f in _DATA), tuple(getattr(w, f) for f in _META)),
-    _unflatten_weights,
-)
 
 
 def weight_order(w: Weights) -> int:

@@ -1,17 +1,16 @@
 """Plays the pneumatic robot over the runtime's UDP wire protocol (uses JAX).
 
-* :mod:`.plant`: the 6-state plant driven by the valve command, RK4-stepped per period;
+* :mod:`.plant`: the robot plant (:class:`~jaxacrobot.model.plant.RobotPlant`) RK4-stepped per period;
 * :mod:`.core`: :class:`Emulator` (plant, sensor faults, the push), :class:`Link` (packet loss,
   duplication, reordering, delay), :class:`Faults`;
 * :mod:`.server`: :func:`serve_udp` (real time or lockstep over UDP), :func:`run_inprocess`
   (lockstep closed loop with a :class:`~jaxacrobot.runtime.BalanceRuntime`, no sockets);
-* :mod:`.config`: the ``jaxacrobot emulate`` TOML config.
+The ``jaxacrobot emulate`` config is :class:`jaxacrobot.drivers.emulate.EmulatorSpec`.
 """
 
 from jaxacrobot.emulator.core import Emulator as Emulator
 from jaxacrobot.emulator.core import Faults as Faults
 from jaxacrobot.emulator.core import Link as Link
 from jaxacrobot.emulator.plant import make_stepper as make_stepper
-from jaxacrobot.emulator.plant import valve_dynamics as valve_dynamics
 from jaxacrobot.emulator.server import run_inprocess as run_inprocess
 from jaxacrobot.emulator.server import serve_udp as serve_udp

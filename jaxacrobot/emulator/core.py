@@ -21,9 +21,13 @@ import dataclasses
 import heapq
 import math
 
+import jax.numpy as jnp
 import numpy as np
 
+from jaxacrobot.emulator.plant import make_stepper
+from jaxacrobot.model.plant import RobotPlant
 from jaxacrobot.runtime import SensorFrame
+from jaxacrobot.spec import FieldError
 
 __all__ = ["Faults", "Emulator", "Link"]
 
@@ -48,13 +52,17 @@ class Faults:
         for name in ("loss", "duplicate", "reorder"):
             v = getattr(self, name)
             if not 0.0 <= v < 1.0:
-                raise ValueError(f"faults.{name}: a probability in [0, 1), got {v!r}")
+                raise FieldError("Faults", name, f"a probability in [0, 1), got {v!r}")
         for name in ("reorder_s", "delay_s", "noise_q_rad", "noise_p_pa"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"faults.{name}: must be >= 0, got {v!r}")
+                raise FieldError("Faults", name, f"must be >= 0, got {v!r}")
+        for name in ("nan_at_s", "stuck_at_s", "push_at_s"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v >= 0):
+                raise FieldError("Faults", name, f"must be >= 0, got {v!r}")
         if not math.isfinite(self.push_q1dot):
-            raise ValueError("faults.push_q1dot: must be finite")
+            raise FieldError("Faults", "push_q1dot", "must be finite")
 
 
 class Emulator:
@@ -75,18 +83,16 @@ class Emulator:
 
     def __init__(self, p, x0, dt: float, *, mode: str = "pneumatic", faults: Faults = Faults(),
                  seed: int = 0, substeps: int = 4):
-        import jax.numpy as jnp
-
-        from jaxacrobot.emulator.plant import make_stepper
-
         self.p, self.dt, self.mode, self.faults = p, float(dt), mode, faults
         self.x = np.asarray(x0, dtype=float).copy()
         if self.x.shape != (6,):
             raise ValueError(f"x0: expected shape (6,), got {self.x.shape}")
-        # compiled ahead of time for (6,) float64 and a float64 scalar: a call costs ~50 us
-        # instead of ~130 us through jit's dispatch, which matters at 1 kHz in real time
-        self._step = make_stepper(p, dt, substeps, mode).lower(
-            jnp.asarray(self.x), np.float64(0.0)).compile()
+        # compiled ahead of time for (6,) float64 and a float64 scalar, so a call skips
+        # jit's dispatch (argument checks and cache lookup), which matters at 1 kHz in real time
+        if mode not in ("pneumatic", "torque"):
+            raise ValueError(f"mode: expected 'pneumatic' or 'torque', got {mode!r}")
+        plant = RobotPlant(p, "valve" if mode == "pneumatic" else "torque")
+        self._step = make_stepper(plant, dt, substeps).lower(jnp.asarray(self.x), np.float64(0.0)).compile()
         self.k = 0
         self.fallen = False
         self.pushed = False

@@ -21,6 +21,7 @@ import numpy as np
 
 from jaxacrobot.emulator.core import Emulator, Faults, Link
 from jaxacrobot.emulator.server import serve_udp
+from jaxacrobot.runtime import REASON_CODES, write_artifact
 
 __all__ = ["run_deployment", "free_udp_port"]
 
@@ -52,8 +53,6 @@ def run_deployment(doc: dict, p, x0, *, out_dir, duration_s: float, faults: Faul
         runtime_args: extra arguments of ``python -m jaxacrobot.runtime run`` (e.g.
             ``("--watchdog", "0.2", "--max-age", "0.1")``).
     """
-    from jaxacrobot.runtime import REASON_CODES, write_artifact
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     art_path = out / "controller.json"
@@ -95,7 +94,7 @@ def run_deployment(doc: dict, p, x0, *, out_dir, duration_s: float, faults: Faul
             stopped = ev
     log = res["log"]
     np.savez(out / "emulator_log.npz", **log)
-    q1_eq = float(doc["set_point"]["x_eq"][0])
+    q1_eq = float(doc["controller"]["x_eq"][0])
     dq1 = np.degrees(log["q1"] - q1_eq)
     safe = log["safe"] > 0.5
     first_safe = float(log["t"][np.argmax(safe)]) if safe.any() else None

@@ -13,9 +13,9 @@ integrates the plant. Two pacings:
 * ``"lockstep"``: no wall-clock deadlines; period ``k`` starts when the command answering
   ``t_k`` arrived, or after ``lockstep_timeout_s`` without one (a lost frame: the last command
   is held, so that period is no longer lockstep). The timeout (default 0.25 s) must exceed any
-  scheduling stall of the runtime process: with the former 5 ms default a loaded two-core host
-  descheduled the runtime for ~6 ms twice in 5 s, the robot moved on with the held command and
-  the closed loop left the JAX simulation. The robot's clock runs slower than the wall clock
+  scheduling stall of the runtime process: a loaded host can deschedule the runtime for several
+  periods, and a timeout shorter than that stall makes the robot move on with the held command,
+  so the closed loop leaves the JAX simulation. The robot's clock runs slower than the wall clock
   (every wait adds lag), while the runtime's UDP age filter assumes a robot clock at wall-clock
   rate: against ``python -m jaxacrobot.runtime run`` give a generous ``--max-age`` (and
   ``--watchdog``) or lockstep frames are soon dropped as ``stale``. Without faults lockstep over
@@ -35,7 +35,7 @@ import time
 import numpy as np
 
 from jaxacrobot.emulator.core import Emulator, Link
-from jaxacrobot.runtime import Command, SensorFrame
+from jaxacrobot.runtime import REASON_CODES, Command, SensorFrame
 from jaxacrobot.runtime.udp import FrameError, decode_command, encode_sensor, seq_newer
 
 __all__ = ["serve_udp", "run_inprocess", "LOG_FIELDS"]
@@ -60,8 +60,6 @@ def run_inprocess(rt, emu: Emulator, steps: int) -> dict[str, np.ndarray]:
     Returns:
         The log (:data:`LOG_FIELDS` -> arrays of length ``steps``).
     """
-    from jaxacrobot.runtime import REASON_CODES
-
     rows = []
     for _ in range(steps):
         frame = emu.sensor_frame()
@@ -108,8 +106,6 @@ def serve_udp(
     Returns:
         ``{"log": {field: array}, "stats": {...}}``.
     """
-    from jaxacrobot.runtime import REASON_CODES
-
     if pacing not in ("realtime", "lockstep"):
         raise ValueError(f"pacing: expected 'realtime' or 'lockstep', got {pacing!r}")
     dt = emu.dt

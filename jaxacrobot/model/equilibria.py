@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -9,8 +12,9 @@ import numpy as np
 from jaxacrobot._types import Array, Scalar
 from jaxacrobot.model.mechanics import _link1_offset, gravity
 from jaxacrobot.model.params import AcrobotParams
+from jaxacrobot.spec import FieldError
 
-__all__ = ["upright", "equilibrium", "balance_ratio"]
+__all__ = ["SetPoint", "upright", "equilibrium", "balance_ratio"]
 
 _NEWTON_STEPS = 6
 
@@ -92,3 +96,24 @@ def equilibrium(p: AcrobotParams, q1: Scalar) -> tuple[Array, Array]:
     tau_eq = gravity(p, jnp.stack([q1, q2]))[1]  # the motor holds link 2 against gravity
     x_eq = jnp.stack([q1, q2, jnp.zeros_like(q1), jnp.zeros_like(q1)])
     return x_eq, tau_eq
+
+
+@dataclasses.dataclass(frozen=True)
+class SetPoint:
+    """The link-1 set point of an experiment (the config's ``[setpoint]`` table).
+
+    Attributes:
+        q1_deg: link-1 angle (deg) of the balance point (:func:`equilibrium`); None for
+            upright (:func:`upright`: Spong's and the wheeled Acrobot, q1 = 90 deg, q2 = 0).
+    """
+
+    q1_deg: float | None = None
+
+    def __post_init__(self):
+        if self.q1_deg is not None and not 0.0 < self.q1_deg < 180.0:
+            raise FieldError("SetPoint", "q1_deg", f"expected a link-1 angle in (0, 180) deg, got {self.q1_deg!r}")
+
+    @property
+    def q1(self) -> float | None:
+        """The set point in radians, or None for upright."""
+        return None if self.q1_deg is None else math.radians(self.q1_deg)

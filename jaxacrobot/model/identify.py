@@ -16,8 +16,6 @@ so **poses alone identify two of (lc1, alpha1, lc2)** (e.g. ``lc1`` and ``alpha1
 all three (masses, lengths and the wheel radius taken as measured).
 """
 
-from __future__ import annotations
-
 import dataclasses
 from typing import NamedTuple
 

@@ -1,7 +1,7 @@
 """Closed-form rigid-body mechanics of the wheeled Acrobot.
 
 Equations of motion ``M(q) qddot + c(q, qdot) + g(q) + d(qdot) = [0, tau]`` from
-the Lagrangian of the centre-of-mass positions (DESIGN.md; the paper's printed
+the Lagrangian of the centre-of-mass positions (docs/conventions.md, Errata; the paper's printed
 Sec. IV equations have typos). With the wheel centre ``c = (-r (q1 - pi/2), r)``
 (rolling without slip, contact under joint 1 at upright), the link-1 offset
 ``u = ((l1 - r) - (l1 - lc1) cos alpha1, -(l1 - lc1) sin alpha1)`` of its centre

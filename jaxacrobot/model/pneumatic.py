@@ -1,7 +1,7 @@
 """Pneumatic joint-2 actuator: cylinder linkage, torque lag, chamber pressures, force law.
 
 Paper Sec. III (cylinder kinematics), Sec. IV eq. (5) (torque lag) and Sec. VI (chamber
-pressures and the feedback-linearizing force law), with the DESIGN.md errata applied:
+pressures and the feedback-linearizing force law), with the errata of docs/conventions.md applied:
 
 * ``F`` of the cylinder triangle is a length (m), not a force.
 * Torque lag: ``tau2dot = tau2 (Jdot / J - kp) + kp u`` with ``u = J F_d`` and
@@ -14,13 +14,14 @@ Sign conventions: the piston position ``x = S(q2) - S0`` grows with the cylinder
 ``tau2 = J F`` with ``J = dS/dq2`` (virtual work). The valve command ``u_v`` in
 ``[-1, 1]`` feeds side 1 from the supply and vents side 2 when positive.
 
-The numpy runtime (:mod:`jaxacrobot.runtime.balance`) implements the same formulas with the
-same names; :meth:`PneumaticActuator.runtime_groups` gives its artifact fields.
+The actuator is described by its physical parts: the mounting :class:`Linkage`, the
+:class:`Chambers` with the air and the valve, and the :class:`ForceLoop`; a
+:class:`PneumaticActuator` holds one of each. The numpy runtime (:mod:`jaxacrobot.runtime.balance`)
+implements the same formulas with the same names; :meth:`PneumaticActuator.runtime_groups`
+gives its artifact fields.
 
 Every function is pure and works under ``jit``, ``vmap`` and ``grad``.
 """
-
-from __future__ import annotations
 
 import dataclasses
 import math
@@ -28,11 +29,15 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
+from jaxacrobot._pytree import check_quantities, is_batched, pytree, quantity
 from jaxacrobot._types import Array, Scalar
+from jaxacrobot.spec import FieldError
 
 __all__ = [
+    "Linkage",
+    "Chambers",
+    "ForceLoop",
     "PneumaticActuator",
     "ForceBandwidth",
     "cylinder_angle",
@@ -64,156 +69,157 @@ _J_MIN_FRACTION = 0.05
 # the same tolerance as the runtime's artifact check.
 _STROKE_TOL = 1e-9
 
-# (unit, kind) for every field; "pos" > 0, "nonneg" >= 0, "any" finite, "unit" in (0, 1].
-_FIELDS = {
-    # cylinder linkage (Sec. III)
-    "A": ("m", "nonneg"),
-    "B": ("m", "pos"),
-    "C": ("m", "pos"),
-    "D": ("m", "nonneg"),
-    "E": ("m", "pos"),
-    "F": ("m", "pos"),
-    "S0": ("m", "pos"),
-    "stroke": ("m", "pos"),
-    "q2_min": ("rad", "any"),
-    "q2_max": ("rad", "any"),
-    # cylinder and valve (Sec. VI)
-    "A1": ("m^2", "pos"),
-    "A2": ("m^2", "pos"),
-    "A0": ("m^2", "nonneg"),
-    "V10": ("m^3", "pos"),
-    "V20": ("m^3", "pos"),
-    "P0": ("Pa", "pos"),
-    "Ps": ("Pa", "pos"),
-    "k": ("1", "pos"),
-    "R_gas": ("J/(kg K)", "pos"),
-    "T": ("K", "pos"),
-    "c1": ("kg/s", "pos"),
-    "p_band": ("Pa", "pos"),
-    # force loop (eq. 11)
-    "kp": ("1/s", "pos"),
-    "kv": ("1", "nonneg"),
-    "valve_max": ("1", "unit"),
-}
+
+def _check_q2_range(v: dict) -> None:
+    """Raise ``FieldError`` unless, over [q2_min, q2_max], J keeps one sign and the piston
+    stays inside its stroke (S is monotonic there, so the two ends bound it)."""
+    off = math.atan2(v["A"], v["B"]) - math.atan2(v["D"], v["E"])
+    s_lo, s_hi = v["q2_min"] + off, v["q2_max"] + off
+    k_lo = math.floor(s_lo / math.pi)
+    C, F = v["C"], v["F"]
+    if s_lo == k_lo * math.pi or math.floor(s_hi / math.pi) != k_lo or math.sin(s_hi) == 0.0:
+        raise FieldError(
+            "Linkage", "q2_max",
+            f"the moment arm J(q2) vanishes in [q2_min, q2_max] = [{v['q2_min']}, {v['q2_max']}] rad: "
+            f"s = q2 + a - d spans [{s_lo:.6g}, {s_hi:.6g}] rad, which reaches a multiple of pi")
+    j_floor = _J_MIN_FRACTION * min(C, F)
+    for name in ("q2_min", "q2_max"):
+        s = v[name] + off
+        S = math.sqrt(C**2 + F**2 - 2 * C * F * math.cos(s))
+        J = C * F * math.sin(s) / S
+        if abs(J) < j_floor:
+            raise FieldError(
+                "Linkage", name,
+                f"moment arm |J({name} = {v[name]})| = {abs(J):.4g} m is below {_J_MIN_FRACTION:.0%} of "
+                f"min(C, F) = {min(C, F)} m; narrow the q2 range")
+        x = S - v["S0"]
+        if not -_STROKE_TOL <= x <= v["stroke"] + _STROKE_TOL:
+            raise FieldError(
+                "Linkage", name,
+                f"piston position x({name} = {v[name]}) = {x:.6g} m is outside [0, stroke = {v['stroke']}] m "
+                "(check S0, stroke and the q2 range)")
 
 
+@pytree
 @dataclasses.dataclass(frozen=True)
-class PneumaticActuator:
-    """Pneumatic cylinder, servo-valve and force loop driving joint 2 (SI units).
+class Linkage:
+    """The cylinder's mounting linkage at joint 2 (paper Sec. III), SI units.
 
-    The defaults are the example actuator of the runtime (``jaxacrobot.runtime._examples``):
-    a 27 mm bore / 10 mm rod cylinder of 0.1 m stroke, 6 bar absolute supply, the loop at
-    ``kp = 2 pi 10`` 1/s (the paper's 10 Hz force loop, Sec. VI). :func:`jaxacrobot.model.robot`
-    builds the one fitted to the paper's robot.
+    The cylinder spans a mount on link 2 (the triangle with legs ``A``, ``B`` and hypotenuse
+    ``C``) and a mount on link 1 (legs ``D``, ``E``, hypotenuse ``F``). Defaults: the example
+    actuator of the runtime (``jaxacrobot.runtime._examples``), a 0.1 m stroke.
 
-    Attributes:
-        A, B: legs of the link-2 triangle, ``a = atan(A / B)`` (m).
-        C: distance of the link-2 cylinder mount from joint 2 (m).
-        D, E: legs of the link-1 triangle, ``d = atan(D / E)`` (m).
-        F: distance of the link-1 cylinder mount from joint 2 (m); a length, not a force.
-        S0: cylinder length (mount to mount) at piston position ``x = 0`` (m).
-        stroke: piston stroke (m); ``x`` must stay in ``[0, stroke]``.
-        q2_min, q2_max: working range of ``q2`` (rad), the ``q2_range``. Construction checks
-            that over it the piston stays inside its stroke and the moment arm ``J`` keeps
-            one sign with ``|J| >= 5 % of min(C, F)`` (the largest arm the linkage can have).
-        A1: piston area on side 1, the cap side that grows with ``x`` (m^2).
-        A2: piston area on side 2, the rod side (m^2); ``A1 - A0`` for a single rod.
-        A0: rod area, exposed to atmosphere (m^2).
-        V10, V20: dead volumes of sides 1 and 2 at the stroke ends: ports and plumbing (m^3).
-        P0: atmospheric (exhaust) pressure, absolute (Pa).
-        Ps: supply pressure, absolute (Pa); ``Ps > P0``.
-        k: ratio of specific heats c_p / c_v (1.4 for air).
-        R_gas: specific gas constant (287 J/(kg K) for air).
-        T: gas temperature (K).
-        c1: valve mass flow at full command, ``mdot1 = c1 u_v`` (kg/s).
-        p_band: pressure band (Pa) over which a port's flow fades to zero: flow through an
-            open port scales with ``clip(dp / p_band, -1, 1)``, ``dp`` the pressure drop across
-            the port, so the valve never drives a chamber past the supply or exhaust pressure
-            it is connected to (see :func:`valve_mass_flows`).
-        kp: force-loop rate (1/s): with the model matched the force error decays as
-            ``exp(-kp t)``; the small-signal force bandwidth is ``kp / (2 pi)`` Hz.
-        kv: fraction of the piston-motion feed-forward applied (1 = exact cancellation).
-        valve_max: valve command saturation, in (0, 1].
-
-    Construction rejects bad values with a ``ValueError`` naming the field; tracers (inside
-    ``jit``/``grad``/``vmap``) are not checked. ``dataclasses.replace`` re-validates.
+    Construction checks that over ``[q2_min, q2_max]`` the piston stays inside its stroke and
+    the moment arm ``J`` keeps one sign with ``|J| >= 5 %`` of ``min(C, F)`` (the largest arm
+    the linkage can have).
     """
 
-    A: float = 0.1
-    B: float = 0.02
-    C: float = 0.05
-    D: float = 0.02
-    E: float = 0.1
-    F: float = 0.25
-    S0: float = 0.19
-    stroke: float = 0.1
-    q2_min: float = -1.0
-    q2_max: float = 1.0
-    A1: float = math.pi * 0.027**2 / 4
-    A2: float = math.pi * (0.027**2 - 0.010**2) / 4
-    A0: float = math.pi * 0.010**2 / 4
-    V10: float = 2e-5
-    V20: float = 2e-5
-    P0: float = 1.013e5
-    Ps: float = 6e5
-    k: float = 1.4
-    R_gas: float = 287.0
-    T: float = 293.0
-    c1: float = 0.004
-    p_band: float = 5e3
-    kp: float = 2 * math.pi * 10.0
-    kv: float = 1.0
-    valve_max: float = 1.0
+    A: float = quantity(0.1, unit="m", bound="nonneg", doc="leg of the link-2 triangle, a = atan(A / B)")
+    B: float = quantity(0.02, unit="m", bound="pos", doc="leg of the link-2 triangle")
+    C: float = quantity(0.05, unit="m", bound="pos", doc="distance of the link-2 mount from joint 2")
+    D: float = quantity(0.02, unit="m", bound="nonneg", doc="leg of the link-1 triangle, d = atan(D / E)")
+    E: float = quantity(0.1, unit="m", bound="pos", doc="leg of the link-1 triangle")
+    F: float = quantity(0.25, unit="m", bound="pos", doc="distance of the link-1 mount from joint 2 (a length)")
+    S0: float = quantity(0.19, unit="m", bound="pos", doc="cylinder length mount to mount at piston x = 0")
+    stroke: float = quantity(0.1, unit="m", bound="pos", doc="piston stroke; x stays in [0, stroke]")
+    q2_min: float = quantity(-1.0, unit="rad", doc="lower end of the working range of q2")
+    q2_max: float = quantity(1.0, unit="rad", doc="upper end of the working range of q2")
 
     def __post_init__(self):
-        values = {}
-        for name, (unit, kind) in _FIELDS.items():
-            value = getattr(self, name)
-            if isinstance(value, jax.core.Tracer):
-                return  # traced: validated where the concrete value was made
-            arr = np.asarray(value)
-            if arr.dtype.kind not in "fiu":
-                raise ValueError(f"PneumaticActuator.{name}: expected a real number ({unit}), got {value!r}")
-            if arr.ndim:
-                return  # batched parameters: each member was checked when built
-            if not np.isfinite(arr):
-                raise ValueError(f"PneumaticActuator.{name}: must be finite, got {value!r}")
-            if kind == "pos" and not arr > 0:
-                raise ValueError(f"PneumaticActuator.{name}: must be > 0 ({unit}), got {value!r}")
-            if kind == "nonneg" and not arr >= 0:
-                raise ValueError(f"PneumaticActuator.{name}: must be >= 0 ({unit}), got {value!r}")
-            if kind == "unit" and not 0 < arr <= 1:
-                raise ValueError(f"PneumaticActuator.{name}: must be in (0, 1], got {value!r}")
-            values[name] = float(arr)
-        v = values
-        if not v["Ps"] > v["P0"]:
-            raise ValueError(f"PneumaticActuator.Ps: supply must exceed P0 = {v['P0']} Pa, got {v['Ps']}")
-        if not v["k"] > 1:
-            raise ValueError(f"PneumaticActuator.k: ratio of specific heats must be > 1, got {v['k']}")
-        if not v["q2_min"] < v["q2_max"]:
-            raise ValueError(
-                f"PneumaticActuator.q2_max: must exceed q2_min = {v['q2_min']} rad, got {v['q2_max']}"
-            )
-        _check_q2_range(v)
+        if not check_quantities(self) or is_batched(self):
+            return  # traced or batched: each member was checked where it was made
+        if not self.q2_min < self.q2_max:
+            raise FieldError("Linkage", "q2_max", f"must exceed q2_min = {self.q2_min} rad, got {self.q2_max}")
+        _check_q2_range({f.name: float(getattr(self, f.name)) for f in dataclasses.fields(self)})
 
     @property
     def q2_range(self) -> tuple[Scalar, Scalar]:
         """Working range ``(q2_min, q2_max)`` of joint 2 (rad)."""
         return self.q2_min, self.q2_max
 
+
+@pytree
+@dataclasses.dataclass(frozen=True)
+class Chambers:
+    """The cylinder's two chambers, the air and the servo-valve (paper Sec. VI), SI units.
+
+    Defaults: a 27 mm bore / 10 mm rod cylinder, 6 bar absolute supply, 4 g/s valve.
+    """
+
+    A1: float = quantity(math.pi * 0.027**2 / 4, unit="m^2", bound="pos",
+                         doc="piston area on side 1, the cap side that grows with x")
+    A2: float = quantity(math.pi * (0.027**2 - 0.010**2) / 4, unit="m^2", bound="pos",
+                         doc="piston area on side 2, the rod side (A1 - A0 for a single rod)")
+    A0: float = quantity(math.pi * 0.010**2 / 4, unit="m^2", bound="nonneg", doc="rod area, exposed to atmosphere")
+    V10: float = quantity(2e-5, unit="m^3", bound="pos", doc="dead volume of side 1 (ports, plumbing)")
+    V20: float = quantity(2e-5, unit="m^3", bound="pos", doc="dead volume of side 2")
+    P0: float = quantity(1.013e5, unit="Pa", bound="pos", doc="atmospheric (exhaust) pressure, absolute")
+    Ps: float = quantity(6e5, unit="Pa", bound="pos", doc="supply pressure, absolute; Ps > P0")
+    k: float = quantity(1.4, unit="1", bound="pos", doc="ratio of specific heats c_p / c_v (air 1.4)")
+    R_gas: float = quantity(287.0, unit="J/(kg K)", bound="pos", doc="specific gas constant (air 287)")
+    T: float = quantity(293.0, unit="K", bound="pos", doc="gas temperature")
+    c1: float = quantity(0.004, unit="kg/s", bound="pos", doc="valve mass flow at full command, mdot1 = c1 u_v")
+    p_band: float = quantity(5e3, unit="Pa", bound="pos",
+                             doc="pressure drop over which a port's flow fades to zero (see valve_mass_flows)")
+
+    def __post_init__(self):
+        if not check_quantities(self) or is_batched(self):
+            return
+        if not self.Ps > self.P0:
+            raise FieldError("Chambers", "Ps", f"supply must exceed P0 = {self.P0} Pa, got {self.Ps}")
+        if not self.k > 1:
+            raise FieldError("Chambers", "k", f"ratio of specific heats must be > 1, got {self.k}")
+
     @property
     def k1(self) -> Scalar:
         """``k R_gas T c1``: force rate per unit valve command and unit ``(A1/V1 + A2/V2)`` (N m/s)."""
         return self.k * self.R_gas * self.T * self.c1
 
-    def to_dict(self) -> dict:
-        """Field name -> float (concrete parameters only)."""
-        return {name: float(getattr(self, name)) for name in _FIELDS}
 
-    @staticmethod
-    def units() -> dict:
-        """Field name -> SI unit string."""
-        return {name: unit for name, (unit, _) in _FIELDS.items()}
+@pytree
+@dataclasses.dataclass(frozen=True)
+class ForceLoop:
+    """The feedback-linearizing force loop of eq. (11) and the valve saturation."""
+
+    kp: float = quantity(2 * math.pi * 10.0, unit="1/s", bound="pos",
+                         doc="force-loop rate: with the model matched the force error decays as exp(-kp t)")
+    kv: float = quantity(1.0, unit="1", bound="nonneg", doc="fraction of the piston-motion feed-forward applied")
+    valve_max: float = quantity(1.0, unit="1", bound="unit", doc="valve command saturation")
+
+    def __post_init__(self):
+        check_quantities(self)
+
+
+@pytree
+@dataclasses.dataclass(frozen=True)
+class PneumaticActuator:
+    """Pneumatic cylinder, servo-valve and force loop driving joint 2, in its physical parts.
+
+    The defaults are the example actuator of the runtime (``jaxacrobot.runtime._examples``):
+    the paper's 10 Hz force loop (Sec. VI) on a 27 mm bore cylinder; :func:`jaxacrobot.model.robot`
+    builds the one fitted to the paper's robot. ``dataclasses.replace`` re-validates, e.g.
+    ``dataclasses.replace(act, loop=dataclasses.replace(act.loop, kp=3.7))``.
+
+    Attributes:
+        linkage: the mounting geometry and the q2 working range (:class:`Linkage`).
+        chambers: areas, volumes, the air and the valve (:class:`Chambers`).
+        loop: the force loop's rate, feed-forward and valve limit (:class:`ForceLoop`).
+    """
+
+    linkage: Linkage = Linkage()
+    chambers: Chambers = Chambers()
+    loop: ForceLoop = ForceLoop()
+
+    def __post_init__(self):
+        for name, cls in (("linkage", Linkage), ("chambers", Chambers), ("loop", ForceLoop)):
+            if not isinstance(getattr(self, name), cls):
+                raise FieldError("PneumaticActuator", name,
+                                 f"expected a {cls.__name__}, got {type(getattr(self, name)).__name__}")
+
+    @property
+    def q2_range(self) -> tuple[Scalar, Scalar]:
+        """Working range ``(q2_min, q2_max)`` of joint 2 (rad)."""
+        return self.linkage.q2_range
 
     def runtime_groups(self) -> dict:
         """The artifact groups of the numpy runtime (:mod:`jaxacrobot.runtime.artifact`).
@@ -222,60 +228,14 @@ class PneumaticActuator:
             ``{"cylinder": {A..F, S0, stroke}, "pneumatic": {A1, A2, A0, V10, V20, P0, Ps, k,
             R_gas, T, c1}, "force_loop": {kp, kv}, "limits": {valve_max, q2_min, q2_max}}``.
         """
-        d = self.to_dict()
-        pick = lambda names: {n: d[n] for n in names}
+        lk, ch, lp = self.linkage, self.chambers, self.loop
+        pick = lambda obj, names: {n: float(getattr(obj, n)) for n in names}
         return {
-            "cylinder": pick(("A", "B", "C", "D", "E", "F", "S0", "stroke")),
-            "pneumatic": pick(("A1", "A2", "A0", "V10", "V20", "P0", "Ps", "k", "R_gas", "T", "c1")),
-            "force_loop": pick(("kp", "kv")),
-            "limits": pick(("valve_max", "q2_min", "q2_max")),
+            "cylinder": pick(lk, ("A", "B", "C", "D", "E", "F", "S0", "stroke")),
+            "pneumatic": pick(ch, ("A1", "A2", "A0", "V10", "V20", "P0", "Ps", "k", "R_gas", "T", "c1")),
+            "force_loop": pick(lp, ("kp", "kv")),
+            "limits": {**pick(lp, ("valve_max",)), **pick(lk, ("q2_min", "q2_max"))},
         }
-
-
-def _flatten(a):
-    return tuple(getattr(a, n) for n in _FIELDS), None
-
-
-def _unflatten(_, leaves):
-    # Bypass __init__: leaves may be tracers, None or sentinels during transformations.
-    obj = object.__new__(PneumaticActuator)
-    for name, leaf in zip(_FIELDS, leaves):
-        object.__setattr__(obj, name, leaf)
-    return obj
-
-
-jax.tree_util.register_pytree_node(PneumaticActuator, _flatten, _unflatten)
-
-
-def _check_q2_range(v: dict) -> None:
-    """Raise ``ValueError`` unless, over [q2_min, q2_max], J keeps one sign and the piston
-    stays inside its stroke (S is monotonic there, so the two ends bound it)."""
-    off = math.atan2(v["A"], v["B"]) - math.atan2(v["D"], v["E"])
-    s_lo, s_hi = v["q2_min"] + off, v["q2_max"] + off
-    k_lo = math.floor(s_lo / math.pi)
-    C, F = v["C"], v["F"]
-    if s_lo == k_lo * math.pi or math.floor(s_hi / math.pi) != k_lo or math.sin(s_hi) == 0.0:
-        raise ValueError(
-            f"PneumaticActuator.q2_range: the moment arm J(q2) vanishes in [q2_min, q2_max] = "
-            f"[{v['q2_min']}, {v['q2_max']}] rad: s = q2 + a - d spans [{s_lo:.6g}, {s_hi:.6g}] "
-            "rad, which reaches a multiple of pi"
-        )
-    j_floor = _J_MIN_FRACTION * min(C, F)
-    for name in ("q2_min", "q2_max"):
-        s = v[name] + off
-        S = math.sqrt(C**2 + F**2 - 2 * C * F * math.cos(s))
-        J = C * F * math.sin(s) / S
-        if abs(J) < j_floor:
-            raise ValueError(
-                f"PneumaticActuator.{name}: moment arm |J({name} = {v[name]})| = {abs(J):.4g} m is "
-                f"below {_J_MIN_FRACTION:.0%} of min(C, F) = {min(C, F)} m; narrow the q2 range"
-            )
-        x = S - v["S0"]
-        if not -_STROKE_TOL <= x <= v["stroke"] + _STROKE_TOL:
-            raise ValueError(
-                f"PneumaticActuator.{name}: piston position x({name} = {v[name]}) = {x:.6g} m is "
-                f"outside [0, stroke = {v['stroke']}] m (check S0, stroke and the q2 range)"
-            )
 
 
 # ---------------------------------------------------------------------------------------
@@ -285,35 +245,40 @@ def _check_q2_range(v: dict) -> None:
 
 def cylinder_angle(act: PneumaticActuator, q2: Scalar) -> Array:
     """Angle ``s = q2 + a - d`` at joint 2 between the two cylinder mounts (rad)."""
-    a = jnp.arctan2(act.A, act.B)
-    d = jnp.arctan2(act.D, act.E)
+    lk = act.linkage
+    a = jnp.arctan2(lk.A, lk.B)
+    d = jnp.arctan2(lk.D, lk.E)
     return q2 + a - d
 
 
 def cylinder_length(act: PneumaticActuator, q2: Scalar) -> Array:
     """Cylinder length ``S(q2) = sqrt(C^2 + F^2 - 2 C F cos s)`` mount to mount (m)."""
+    lk = act.linkage
     s = cylinder_angle(act, q2)
-    return jnp.sqrt(act.C**2 + act.F**2 - 2 * act.C * act.F * jnp.cos(s))
+    return jnp.sqrt(lk.C**2 + lk.F**2 - 2 * lk.C * lk.F * jnp.cos(s))
 
 
 def moment_arm(act: PneumaticActuator, q2: Scalar) -> Array:
     """Moment arm ``J(q2) = dS/dq2 = C F sin(s) / S`` (m): ``tau2 = J F``, ``xdot = J q2dot``."""
+    lk = act.linkage
     s = cylinder_angle(act, q2)
-    return act.C * act.F * jnp.sin(s) / cylinder_length(act, q2)
+    return lk.C * lk.F * jnp.sin(s) / cylinder_length(act, q2)
 
 
 def moment_arm_slope(act: PneumaticActuator, q2: Scalar) -> Array:
     """``dJ/dq2 = (C F cos s - J^2) / S`` (m/rad), from differentiating ``J = C F sin(s) / S``
     with ``dS/dq2 = J``."""
+    lk = act.linkage
     s = cylinder_angle(act, q2)
     S = cylinder_length(act, q2)
-    J = act.C * act.F * jnp.sin(s) / S
-    return (act.C * act.F * jnp.cos(s) - J**2) / S
+    J = lk.C * lk.F * jnp.sin(s) / S
+    return (lk.C * lk.F * jnp.cos(s) - J**2) / S
 
 
 def piston_position(act: PneumaticActuator, q2: Scalar) -> Array:
     """Piston position ``x = S(q2) - S0`` (m); in ``[0, stroke]`` over the q2 range."""
-    return cylinder_length(act, q2) - act.S0
+    lk = act.linkage
+    return cylinder_length(act, q2) - lk.S0
 
 
 def piston_velocity(act: PneumaticActuator, q2: Scalar, q2dot: Scalar) -> Array:
@@ -334,10 +299,11 @@ def q2_at_piston(act: PneumaticActuator, x: Scalar) -> Array:
     Returns:
         q2 (rad); NaN when no linkage pose has that cylinder length.
     """
-    S = act.S0 + x
-    cos_s = (act.C**2 + act.F**2 - S**2) / (2 * act.C * act.F)
+    lk = act.linkage
+    S = lk.S0 + x
+    cos_s = (lk.C**2 + lk.F**2 - S**2) / (2 * lk.C * lk.F)
     base = jnp.arccos(cos_s)  # in [0, pi]
-    s_mid = cylinder_angle(act, 0.5 * (act.q2_min + act.q2_max))
+    s_mid = cylinder_angle(act, 0.5 * (lk.q2_min + lk.q2_max))
     k = jnp.floor(s_mid / jnp.pi)
     # even half-turn: s = 2 pi m + base; odd: s = 2 pi m + 2 pi - base  (k = 2m or 2m+1)
     m = jnp.floor(k / 2)
@@ -348,7 +314,8 @@ def q2_at_piston(act: PneumaticActuator, x: Scalar) -> Array:
 
 def mid_stroke_q2(act: PneumaticActuator) -> Array:
     """``q2`` at which the piston is at mid-stroke, ``x = stroke / 2`` (rad)."""
-    return q2_at_piston(act, 0.5 * act.stroke)
+    lk = act.linkage
+    return q2_at_piston(act, 0.5 * lk.stroke)
 
 
 # ---------------------------------------------------------------------------------------
@@ -370,9 +337,10 @@ def torque_lag_rate(
         tau2: joint-2 torque (N m).
         u: torque command ``J F_d`` (N m).
     """
+    lp = act.loop
     J = moment_arm(act, q2)
     J_dot = moment_arm_slope(act, q2) * q2dot  # arm change as the linkage moves
-    return tau2 * (J_dot / J - act.kp) + act.kp * u
+    return tau2 * (J_dot / J - lp.kp) + lp.kp * u
 
 
 # ---------------------------------------------------------------------------------------
@@ -382,23 +350,27 @@ def torque_lag_rate(
 
 def chamber_volumes(act: PneumaticActuator, x: Scalar) -> tuple[Array, Array]:
     """``V1 = A1 x + V10`` and ``V2 = A2 (stroke - x) + V20`` (m^3)."""
-    return act.A1 * x + act.V10, act.A2 * (act.stroke - x) + act.V20
+    lk, ch = act.linkage, act.chambers
+    return ch.A1 * x + ch.V10, ch.A2 * (lk.stroke - x) + ch.V20
 
 
 def chamber_volume_rates(act: PneumaticActuator, xdot: Scalar) -> tuple[Array, Array]:
     """``V1dot = A1 xdot`` and ``V2dot = -A2 xdot`` (m^3/s)."""
-    return act.A1 * xdot, -act.A2 * xdot
+    ch = act.chambers
+    return ch.A1 * xdot, -ch.A2 * xdot
 
 
 def piston_force(act: PneumaticActuator, P1: Scalar, P2: Scalar) -> Array:
     """Net force of the air on the piston ``F = P1 A1 - P2 A2 - P0 A0`` (N, absolute Pa in)."""
-    return P1 * act.A1 - P2 * act.A2 - act.P0 * act.A0
+    ch = act.chambers
+    return P1 * ch.A1 - P2 * ch.A2 - ch.P0 * ch.A0
 
 
 def _port(act: PneumaticActuator, dp: Scalar) -> Array:
     """Flow fraction through an open port with pressure drop ``dp`` (Pa): 1 beyond ``p_band``,
     fading linearly to 0 (and reversing) as the drop vanishes (changes sign)."""
-    return jnp.clip(dp / act.p_band, -1.0, 1.0)
+    ch = act.chambers
+    return jnp.clip(dp / ch.p_band, -1.0, 1.0)
 
 
 def valve_mass_flows(
@@ -421,11 +393,12 @@ def valve_mass_flows(
         u_v: valve command, already saturated (dimensionless).
         P1, P2: chamber pressures, absolute (Pa).
     """
+    ch = act.chambers
     u_pos = jnp.maximum(u_v, 0.0)
     u_neg = jnp.minimum(u_v, 0.0)
     # u_v > 0: side 1 from the supply, side 2 to the exhaust; u_v < 0: the reverse
-    mdot1 = act.c1 * (u_pos * _port(act, act.Ps - P1) + u_neg * _port(act, P1 - act.P0))
-    mdot2 = -act.c1 * (u_pos * _port(act, P2 - act.P0) + u_neg * _port(act, act.Ps - P2))
+    mdot1 = ch.c1 * (u_pos * _port(act, ch.Ps - P1) + u_neg * _port(act, P1 - ch.P0))
+    mdot2 = -ch.c1 * (u_pos * _port(act, P2 - ch.P0) + u_neg * _port(act, ch.Ps - P2))
     return mdot1, mdot2
 
 
@@ -450,10 +423,11 @@ def chamber_pressure_rates(
         P1, P2: chamber pressures, absolute (Pa).
         mdot1, mdot2: mass flows into the chambers (kg/s).
     """
+    ch = act.chambers
     V1, V2 = chamber_volumes(act, x)
     V1_dot, V2_dot = chamber_volume_rates(act, xdot)
-    P1_dot = act.k * (mdot1 * act.R_gas * act.T / V1 - P1 * V1_dot / V1)
-    P2_dot = act.k * (mdot2 * act.R_gas * act.T / V2 - P2 * V2_dot / V2)
+    P1_dot = ch.k * (mdot1 * ch.R_gas * ch.T / V1 - P1 * V1_dot / V1)
+    P2_dot = ch.k * (mdot2 * ch.R_gas * ch.T / V2 - P2 * V2_dot / V2)
     return P1_dot, P2_dot
 
 
@@ -464,8 +438,9 @@ def chamber_pressure_rates(
 
 def loop_gain(act: PneumaticActuator, x: Scalar) -> Array:
     """Nonlinear loop gain ``kg(x) = V1 V2 / (A1 V2 + A2 V1)`` (m); largest near mid-stroke."""
+    ch = act.chambers
     V1, V2 = chamber_volumes(act, x)
-    return V1 * V2 / (act.A1 * V2 + act.A2 * V1)
+    return V1 * V2 / (ch.A1 * V2 + ch.A2 * V1)
 
 
 def force_law(
@@ -486,19 +461,21 @@ def force_law(
     Returns:
         Valve command (dimensionless), unsaturated; see :func:`valve_command`.
     """
+    ch, lp = act.chambers, act.loop
     V1, V2 = chamber_volumes(act, x)
     V1_dot, V2_dot = chamber_volume_rates(act, xdot)
     error = piston_force(act, P1, P2) - F_d  # force error (N)
-    motion = P1 * V1_dot * act.A1 / V1 - P2 * V2_dot * act.A2 / V2  # compression by the piston
-    return loop_gain(act, x) * (-(act.kp / act.k1) * error + act.kv * (act.k / act.k1) * motion)
+    motion = P1 * V1_dot * ch.A1 / V1 - P2 * V2_dot * ch.A2 / V2  # compression by the piston
+    return loop_gain(act, x) * (-(lp.kp / ch.k1) * error + lp.kv * (ch.k / ch.k1) * motion)
 
 
 def valve_command(
     act: PneumaticActuator, x: Scalar, xdot: Scalar, P1: Scalar, P2: Scalar, F_d: Scalar
 ) -> Array:
     """:func:`force_law` saturated to ``[-valve_max, valve_max]``: what reaches the valve."""
+    lp = act.loop
     u = force_law(act, x, xdot, P1, P2, F_d)
-    return jnp.clip(u, -act.valve_max, act.valve_max)
+    return jnp.clip(u, -lp.valve_max, lp.valve_max)
 
 
 def pressure_rates(
@@ -537,10 +514,11 @@ def pressures_for_force(
         F: piston force (N).
         p_mean: mean pressure (Pa, absolute); default the middle of ``[P0, Ps]``.
     """
+    ch = act.chambers
     if p_mean is None:
-        p_mean = 0.5 * (act.P0 + act.Ps)
-    dF = F + act.P0 * act.A0 - p_mean * (act.A1 - act.A2)
-    return p_mean + dF / (2 * act.A1), p_mean - dF / (2 * act.A2)
+        p_mean = 0.5 * (ch.P0 + ch.Ps)
+    dF = F + ch.P0 * ch.A0 - p_mean * (ch.A1 - ch.A2)
+    return p_mean + dF / (2 * ch.A1), p_mean - dF / (2 * ch.A2)
 
 
 # ---------------------------------------------------------------------------------------
@@ -588,6 +566,7 @@ def force_bandwidth(
     Returns:
         :class:`ForceBandwidth`.
     """
+    ch, lp = act.chambers, act.loop
     if q2 is None:
         q2 = mid_stroke_q2(act)
     P10, P20 = pressures_for_force(act, F0)
@@ -599,7 +578,7 @@ def force_bandwidth(
     F_d0 = piston_force(act, P10, P20)
     A = jax.jacfwd(f, argnums=0)(z0, F_d0)  # (2, 2) 1/s
     B = jax.jacfwd(f, argnums=1)(z0, F_d0)  # (2,) Pa/(s N)
-    C = jnp.stack([act.A1, -act.A2])  # F = C P + const
+    C = jnp.stack([ch.A1, -ch.A2])  # F = C P + const
 
     cdt = jnp.complex128 if A.dtype == jnp.float64 else jnp.complex64
     Ac, Bc, Cc = A.astype(cdt), B.astype(cdt), C.astype(cdt)
@@ -625,7 +604,7 @@ def force_bandwidth(
     lo, hi = jax.lax.fori_loop(0, 200, body, (1e-3 * w0, 1e7 * w0))
     w_bw = jnp.sqrt(lo * hi)
     V1, V2 = chamber_volumes(act, piston_position(act, q2))
-    slew = act.valve_max * act.k1 * (act.A1 / V1 + act.A2 / V2)
+    slew = lp.valve_max * ch.k1 * (ch.A1 / V1 + ch.A2 / V2)
     hz = w_bw / (2 * jnp.pi)
     return ForceBandwidth(
         hz=hz,

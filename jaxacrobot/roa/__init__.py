@@ -1,15 +1,17 @@
-"""Region-of-attraction maps: grids, criteria, the sharded sweep, certificates, figures."""
+"""Region-of-attraction maps: grids, criteria, the sharded sweep, certificates, rest points, responses."""
 
 from jaxacrobot.roa.certificate import Certificate as Certificate
 from jaxacrobot.roa.certificate import certify as certify
-from jaxacrobot.roa.experiment import build_controller as build_controller
-from jaxacrobot.roa.experiment import run_roa as run_roa
-from jaxacrobot.roa.figures import plot_map as plot_map
 from jaxacrobot.roa.grid import Grid as Grid
 from jaxacrobot.roa.grid import GridSpec as GridSpec
 from jaxacrobot.roa.grid import make_grid as make_grid
 from jaxacrobot.roa.grid import offsets_deg as offsets_deg
+from jaxacrobot.roa.response import Response as Response
+from jaxacrobot.roa.response import push_response as push_response
+from jaxacrobot.roa.rest import rest_point as rest_point
+from jaxacrobot.roa.sweep import DEFAULT_DT as DEFAULT_DT
 from jaxacrobot.roa.sweep import Criteria as Criteria
+from jaxacrobot.roa.sweep import SimOptions as SimOptions
 from jaxacrobot.roa.sweep import SweepResult as SweepResult
 from jaxacrobot.roa.sweep import compile_ahead as compile_ahead
 from jaxacrobot.roa.sweep import sweep as sweep

@@ -20,11 +20,9 @@ checked on samples, not proved; the sweep tests prove that maps with early
 retirement equal full-horizon maps cell for cell on every paper configuration.
 """
 
-from __future__ import annotations
-
 import functools
 import math
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -54,8 +52,8 @@ class Certificate(NamedTuple):
 
 
 @functools.lru_cache(maxsize=64)
-def _probe(plant, n_plant, lanes, n_dev):
-    """The program ``(params, controller, xi_eq, P, d, dt) -> (d_next, V(d_next) / V(d))``.
+def _probe(lanes, n_dev):
+    """The program ``(plant, controller, xi_eq, P, d, dt) -> (d_next, V(d_next) / V(d))``.
 
     The sweep's step map at ``xi_eq + d``: ``d`` (k * lanes * n_dev, n) is stepped
     ``lanes`` rows at a time with :func:`jaxacrobot.roa.sweep.step_batch`, the very step
@@ -64,16 +62,16 @@ def _probe(plant, n_plant, lanes, n_dev):
     differences, first call) and every level's check.
     """
 
-    def probe(params, controller, xi_eq, P, d, dt):
+    def probe(plant, controller, xi_eq, P, d, dt):
         n = d.shape[1]
 
         def one(dc):
             comps = tuple(xi_eq[i] + dc[i] for i in range(n))
-            return tuple(c - xi_eq[i] for i, c in enumerate(step_batch(plant, n_plant, params, controller, comps, dt)))
+            return tuple(c - xi_eq[i] for i, c in enumerate(step_batch(plant, controller, comps, dt)))
 
         # one (k, lanes) array per component in and out: stacked rows written inside the
-        # loop fuse the whole step into the loop's update, which under multi-output
-        # fusion (jaxacrobot.xla) ran 300x slower
+        # loop would fuse the whole step into the loop's update, which multi-output
+        # fusion (jaxacrobot.xla) compiles into a far slower loop
         comps_next = jax.lax.map(one, tuple(d[:, i].reshape(-1, lanes) for i in range(n)))
         d_next = jnp.stack([c.reshape(-1) for c in comps_next], axis=1)
         V = lambda dd: jnp.einsum("bi,ij,bj->b", dd, P, dd)
@@ -88,8 +86,7 @@ def _probe(plant, n_plant, lanes, n_dev):
 
 
 def certify(
-    plant: Callable,
-    params,
+    plant,
     controller,
     x_eq,
     *,
@@ -103,8 +100,7 @@ def certify(
     """Find a verified sublevel set of the closed loop's quadratic Lyapunov function.
 
     Args:
-        plant: ``plant(params, x, u) -> xdot``.
-        params: plant parameters.
+        plant: the :class:`~jaxacrobot.model.plant.Plant`.
         controller: the controller (its state is zero at the equilibrium).
         x_eq: (n_plant,) plant equilibrium.
         dt: the sweep's RK4 step (s); the decrease is checked for that step map.
@@ -121,7 +117,6 @@ def certify(
         then runs every non-diverging initial condition to the horizon).
     """
     x_eq = np.asarray(x_eq, dtype=float)
-    n_plant = x_eq.shape[0]
     if xi_eq is None:
         xi_eq = np.concatenate([x_eq, np.zeros(controller.state_size)])
     xi_eq = np.asarray(xi_eq, dtype=float)
@@ -131,14 +126,14 @@ def certify(
     n_dev = len(jax.devices()) if jax.process_count() == 1 else 1
     rows = (directions + 2) * len(shells)
     padded = -(-max(rows, 2 * n + 1) // (lanes * n_dev)) * lanes * n_dev
-    program = _probe(plant, n_plant, lanes, n_dev)
+    program = _probe(lanes, n_dev)
     # as the sweep passes it, with an explicit dtype (the shared trace needs equal types)
     dt_arg = jnp.asarray(dt, dtype=jax.dtypes.canonicalize_dtype(np.float64))
 
     def probe(d, P):
         # numpy arguments: eager jnp constructors would each compile a program
         d = np.concatenate([d, np.repeat(d[:1], padded - d.shape[0], axis=0)])
-        d_next, ratios = program(params, controller, xi_eq, P, d, dt_arg)
+        d_next, ratios = program(plant, controller, xi_eq, P, d, dt_arg)
         return np.asarray(d_next), np.asarray(ratios)
 
     # linearize the step map by central differences (its ratios are not used): one

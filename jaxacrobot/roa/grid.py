@@ -1,24 +1,43 @@
 """Grids of initial conditions for region-of-attraction maps.
 
 Grids are offsets from the set point in degrees, both ends inclusive
-(DESIGN.md): ``(-180, 180, 10)`` gives 37 values, a 37 x 37 = 1369-point map
+(docs/conventions.md): ``(-180, 180, 10)`` gives 37 values, a 37 x 37 = 1369-point map
 indexed ``[q1 offset, q2 offset]``.
 """
 
-from __future__ import annotations
-
+import dataclasses
 from typing import NamedTuple
 
 import numpy as np
 
+from jaxacrobot.spec import FieldError
+
 __all__ = ["GridSpec", "Grid", "offsets_deg", "make_grid"]
 
 
-class GridSpec(NamedTuple):
-    """``[start, stop, step]`` in degrees for each axis, stop inclusive."""
+@dataclasses.dataclass(frozen=True)
+class GridSpec:
+    """A zero-velocity grid, the config's ``[grid]`` table.
+
+    Attributes:
+        q1_deg: ``[start, stop, step]`` of the q1 offsets from the set point (deg), stop inclusive.
+        q2_deg: the same for q2.
+    """
 
     q1_deg: tuple[float, float, float] = (-180.0, 180.0, 10.0)
     q2_deg: tuple[float, float, float] = (-180.0, 180.0, 10.0)
+
+    def __post_init__(self):
+        for name in ("q1_deg", "q2_deg"):
+            try:
+                offsets_deg(getattr(self, name), name)
+            except ValueError as err:
+                raise FieldError("GridSpec", name, str(err).split(": ", 1)[1]) from None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(n1, n2)``: the number of q1 and q2 offsets."""
+        return (len(offsets_deg(self.q1_deg)), len(offsets_deg(self.q2_deg)))
 
 
 class Grid(NamedTuple):
@@ -75,8 +94,8 @@ def make_grid(x_eq, spec: GridSpec = GridSpec()) -> Grid:
         The grid, rows = q1 offsets, columns = q2 offsets.
     """
     x_eq = np.asarray(x_eq, dtype=float)
-    d1 = offsets_deg(spec.q1_deg, "grid.q1_deg")
-    d2 = offsets_deg(spec.q2_deg, "grid.q2_deg")
+    d1 = offsets_deg(spec.q1_deg, "q1_deg")
+    d2 = offsets_deg(spec.q2_deg, "q2_deg")
     g1, g2 = np.meshgrid(np.deg2rad(d1), np.deg2rad(d2), indexing="ij")
     x0 = np.tile(x_eq, (g1.size, 1))
     x0[:, 0] += g1.ravel()

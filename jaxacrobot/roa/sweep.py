@@ -26,36 +26,40 @@ Shapes stay static, so one compiled program serves a whole map. The
 initial-condition axis is sharded over a :class:`jax.sharding.Mesh` of all
 devices with ``shard_map``; each device runs its own queue.
 
-The per-step cost is what XLA's CPU fusion makes of the step: states are kept
-as one array per component and the RK4 stages combine components directly (no
-stacked intermediates), and the model's sines and cosines come from
-:func:`jaxacrobot.model.trig.sincos` (polynomials that fuse and vectorize)
-instead of XLA's scalar ``sin``/``cos``. One core, 64 lanes (README): 136 ns per
-trajectory step under XLA's defaults (the vmapped stacked-array step with
-``jnp.sin`` took 333 ns), 71.5 ns with the compiler options of
-:mod:`jaxacrobot.xla` (which entry points set; the maps are identical either way).
+The per-step cost is what XLA's CPU fusion makes of the step: states are kept as one
+array per component and the RK4 stages combine components directly (no stacked
+intermediates), and the model's sines and cosines come from
+:func:`jaxacrobot.model.trig.sincos` (polynomials that fuse and vectorize) instead of XLA's
+scalar ``sin``/``cos``; the compiler options of :mod:`jaxacrobot.xla`, which entry points set,
+make it faster still (the maps are identical either way; README, Benchmarks).
 """
-
-from __future__ import annotations
 
 import collections
 import concurrent.futures
+import dataclasses
 import functools
 import itertools
 import math
 import threading
 import time
-from typing import Callable, NamedTuple
+from typing import Callable, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from jaxacrobot._pytree import check_quantities, quantity
 from jaxacrobot.control.controllers import closed_loop
-from jaxacrobot.sim.integrate import rk4_step
+from jaxacrobot.sim.integrate import rk4_step, whole_steps
+from jaxacrobot.spec import FieldError
 
-__all__ = ["Criteria", "SweepResult", "sweep", "compile_ahead", "step_batch", "device_mesh", "STATUS"]
+__all__ = ["Criteria", "SimOptions", "SweepResult", "sweep", "compile_ahead", "step_batch", "device_mesh", "STATUS",
+           "DEFAULT_DT"]
+
+#: The RK4 step of every published map (s): each paper map equals, cell for cell, its map at
+#: a quarter of this step (tests/test_roa.py; README "Step size").
+DEFAULT_DT = 0.0005
 
 # Outcome codes stored per initial condition.
 _PENDING, _CONVERGED, _DIVERGED, _NOT_CONVERGED, _CERTIFIED = 0, 1, 2, 3, 4
@@ -69,27 +73,53 @@ STATUS = {
 }
 
 
-class Criteria(NamedTuple):
-    """The paper's ROA criteria (Sec. II).
+@dataclasses.dataclass(frozen=True)
+class Criteria:
+    """The paper's ROA criteria (Sec. II), the config's ``[criteria]`` table.
 
     Attributes:
         horizon_s: simulated time (s).
-        tolerance_deg: link 1 within this of its set point at the horizon (deg).
+        tolerance_deg: link 1 within this of its reference at the horizon (deg).
         limit_deg: ``|q1 - q1*|`` may never exceed this (deg).
+        reference: what the tolerance is measured against: ``"set_point"`` (the paper's) or
+            ``"rest"``, the closed loop's rest point, which differs from the set point under a
+            model error (experiment drivers find it; :func:`sweep` takes it as ``q1_star``).
     """
 
-    horizon_s: float = 20.0
-    tolerance_deg: float = 5.0
-    limit_deg: float = 720.0
+    horizon_s: float = quantity(20.0, unit="s", bound="pos", doc="simulated time")
+    tolerance_deg: float = quantity(5.0, unit="deg", bound="pos", doc="final tolerance on link 1")
+    limit_deg: float = quantity(720.0, unit="deg", bound="pos", doc="largest excursion of link 1")
+    reference: Literal["set_point", "rest"] = "set_point"
 
-    def validate(self) -> "Criteria":
-        for name in self._fields:
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"criteria.{name}: must be a finite number > 0, got {v!r}")
-        if self.limit_deg <= self.tolerance_deg:
-            raise ValueError("criteria.limit_deg: must exceed criteria.tolerance_deg")
-        return self
+    def __post_init__(self):
+        check_quantities(self)
+        if not self.limit_deg > self.tolerance_deg:
+            raise FieldError("Criteria", "limit_deg", f"must exceed tolerance_deg = {self.tolerance_deg}, "
+                             f"got {self.limit_deg}")
+        if self.reference not in ("set_point", "rest"):
+            raise FieldError("Criteria", "reference", f"expected 'set_point' or 'rest', got {self.reference!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class SimOptions:
+    """How a sweep integrates (the config's ``[sim]`` table).
+
+    Attributes:
+        dt: RK4 step (s); the horizon must be a whole number of steps.
+        devices: devices to shard the initial conditions over (0 = all).
+        early_retirement: retire converged runs as soon as they enter a certified Lyapunov
+            sublevel set (:mod:`jaxacrobot.roa.certificate`); False runs every initial
+            condition to the horizon (divergence still ends a run at once).
+    """
+
+    dt: float = quantity(DEFAULT_DT, unit="s", bound="pos", doc="RK4 step")
+    devices: int = 0
+    early_retirement: bool = True
+
+    def __post_init__(self):
+        check_quantities(self)
+        if isinstance(self.devices, bool) or not isinstance(self.devices, int) or self.devices < 0:
+            raise FieldError("SimOptions", "devices", f"expected an integer >= 0 (0 = all), got {self.devices!r}")
 
 
 class SweepResult(NamedTuple):
@@ -134,8 +164,8 @@ def _report(tag, shard, done, total):
         sink(int(shard), int(done), int(total))
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1))
-def step_batch(plant, n_plant, params, controller, comps, dt):
+@jax.jit
+def step_batch(plant, controller, comps, dt):
     """One RK4 step of the closed loop (plant + controller) for a batch, the sweep's step map.
 
     Structure of arrays: ``comps`` is a tuple with one (B,) array per closed-loop state
@@ -145,14 +175,12 @@ def step_batch(plant, n_plant, params, controller, comps, dt):
     certificate (inside their programs it is inlined).
 
     Args:
-        plant: ``plant(params, x, u) -> xdot`` (static).
-        n_plant: plant states at the front of the closed-loop state (static).
-        params: plant parameters.
+        plant: a :class:`~jaxacrobot.model.plant.Plant` (its parameters are traced).
         controller: the controller.
         comps: tuple of (B,) arrays, the closed-loop state components.
         dt: RK4 step (s).
     """
-    F = closed_loop(lambda x, u: plant(params, x, u), controller, n_plant)
+    F = closed_loop(plant, controller)
     n_xi = len(comps)
 
     def field(c, _):
@@ -162,13 +190,13 @@ def step_batch(plant, n_plant, params, controller, comps, dt):
     return jax.vmap(lambda c: rk4_step(field, c, None, dt))(tuple(comps))
 
 
-def _queue_sweep(plant, n_plant, steps, chunk, slots, slice_steps, report, sharded, params, controller, x0s, xi_eq,
-                 P, level, q1_star, dt, tol, lim, tag):
+def _queue_sweep(steps, chunk, slots, slice_steps, report, sharded, plant, controller, x0s, xi_eq, P, level, q1_star,
+                 dt, tol, lim, tag):
     """Run one device's work queue. Returns (status int8 (N,), decided_step int32 (N,))."""
     n_ic = x0s.shape[0]
     xi0 = jnp.concatenate([x0s, jax.vmap(controller.initial_state)(x0s)], axis=1)
     n_xi = xi0.shape[1]
-    step_all = lambda comps: step_batch(plant, n_plant, params, controller, comps, dt)
+    step_all = lambda comps: step_batch(plant, controller, comps, dt)
 
     def advance(carry, k):
         xi, first, base = carry
@@ -263,8 +291,8 @@ def device_mesh(n_dev: int) -> Mesh:
 
 
 @functools.lru_cache(maxsize=64)
-def _compiled(plant, n_plant, steps, chunk, slots, slice_steps, n_dev, report):
-    fn = functools.partial(_queue_sweep, plant, n_plant, steps, chunk, slots, slice_steps, report, n_dev > 1)
+def _compiled(steps, chunk, slots, slice_steps, n_dev, report):
+    fn = functools.partial(_queue_sweep, steps, chunk, slots, slice_steps, report, n_dev > 1)
     if n_dev == 1:
         return jax.jit(fn)
     mesh = device_mesh(n_dev)
@@ -285,10 +313,10 @@ class _Plan(NamedTuple):
     n_dev: int
 
 
-def _plan(plant, params, controller, x0s, dt, criteria, certificate, devices, slots, chunk, report, q1_star,
-          warm_up=False):
+def _plan(plant, controller, x0s, dt, criteria, certificate, devices, slots, chunk, report, q1_star, warm_up=False):
     """Validate a sweep's arguments; the compiled program and its arguments."""
-    criteria = Criteria(*criteria).validate()
+    if not isinstance(criteria, Criteria):
+        raise ValueError(f"criteria: expected a Criteria, got {type(criteria).__name__}")
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt: must be a finite number > 0, got {dt!r}")
     x0s = np.asarray(x0s, dtype=float)
@@ -297,12 +325,12 @@ def _plan(plant, params, controller, x0s, dt, criteria, certificate, devices, sl
     if not np.all(np.isfinite(x0s)):
         raise ValueError("x0s: initial conditions must be finite")
     n_ic, n_plant = x0s.shape
+    if n_plant != plant.n_states:
+        raise ValueError(f"x0s: the plant has {plant.n_states} states, the initial conditions {n_plant}")
     n_dev = len(jax.devices()) if devices is None else int(devices)
     if not 1 <= n_dev <= len(jax.devices()):
         raise ValueError(f"devices: must be in 1..{len(jax.devices())}, got {devices!r}")
-    steps = int(round(criteria.horizon_s / dt))
-    if abs(steps * dt - criteria.horizon_s) > 1e-9 * criteria.horizon_s:
-        raise ValueError(f"dt: the horizon {criteria.horizon_s:g} s is not a whole number of steps of {dt:g} s")
+    steps = whole_steps(criteria.horizon_s, dt)
 
     float_type = jax.dtypes.canonicalize_dtype(np.float64)  # float32 unless jax_enable_x64
     if steps >= 2 ** (np.finfo(float_type).nmant + 1):
@@ -328,14 +356,14 @@ def _plan(plant, params, controller, x0s, dt, criteria, certificate, devices, sl
 
     if warm_up:  # non-finite states: every run diverges in its first chunk
         x_all = np.full_like(x_all, np.nan)
-    static = (plant, n_plant, steps, int(chunk), slots, _slice(steps, int(chunk)), n_dev, report)
+    static = (steps, int(chunk), slots, _slice(steps, int(chunk)), n_dev, report)
     fn = _compiled(*static)
     scalar = lambda v: jnp.asarray(v, dtype=float_type)  # explicit dtype: equal avals whatever the source
-    args = (params, controller, _shard(x_all, n_dev), jnp.asarray(xi_eq, float_type), jnp.asarray(P, float_type),
+    args = (plant, controller, _shard(x_all, n_dev), jnp.asarray(xi_eq, float_type), jnp.asarray(P, float_type),
             scalar(level), scalar(float(controller.x_eq[0] if q1_star is None else q1_star)), scalar(dt),
             scalar(math.radians(criteria.tolerance_deg)), scalar(math.radians(criteria.limit_deg)),
             jnp.asarray(-1, jnp.int32))  # progress tag: sweep() replaces it
-    leaves, tree = jax.tree.flatten((params, controller))
+    leaves, tree = jax.tree.flatten((plant, controller))
     key = (static, x_all.shape, tree, tuple((np.shape(v), str(getattr(v, "dtype", type(v).__name__))) for v in leaves))
     return _Plan(fn, args, key, n_ic, n_dev)
 
@@ -346,7 +374,7 @@ _ahead_lock = threading.Lock()
 _ahead_pool = None
 
 
-def compile_ahead(plant, params, controller, x0s, *, dt: float, criteria: Criteria = Criteria(),
+def compile_ahead(plant, controller, x0s, *, dt: float, criteria: Criteria = Criteria(),
                   devices: int | None = None, slots: int | None = None, chunk: int = 50, progress: bool = False):
     """Start compiling, in a background thread, the program a later :func:`sweep` will run.
 
@@ -362,8 +390,7 @@ def compile_ahead(plant, params, controller, x0s, *, dt: float, criteria: Criter
         A :class:`concurrent.futures.Future` of the warm-up call.
     """
     global _ahead_pool
-    plan = _plan(plant, params, controller, x0s, dt, criteria, None, devices, slots, chunk, bool(progress), None,
-                 warm_up=True)
+    plan = _plan(plant, controller, x0s, dt, criteria, None, devices, slots, chunk, bool(progress), None, warm_up=True)
     with _ahead_lock:
         for k in [k for k, f in _ahead.items() if f.done() and k != plan.key]:
             del _ahead[k]  # finished: a later sweep finds the program compiled without waiting
@@ -396,8 +423,7 @@ def _mark_ran(key):
 
 
 def sweep(
-    plant: Callable,
-    params,
+    plant,
     controller,
     x0s,
     *,
@@ -413,10 +439,8 @@ def sweep(
     """Classify a batch of initial conditions by the paper's criteria.
 
     Args:
-        plant: ``plant(params, x, u) -> xdot`` for one (n,) state and a scalar input
-            (e.g. :func:`jaxacrobot.model.dynamics`, :func:`jaxacrobot.model.lag_dynamics`);
-            a module-level function, so repeated sweeps reuse the compiled program.
-        params: plant parameters (a pytree; traced, so changing them does not recompile).
+        plant: a :class:`~jaxacrobot.model.plant.Plant`; its parameters are traced, so sweeps
+            of plants of one kind (and controllers of one shape) reuse the compiled program.
         controller: a controller of :mod:`jaxacrobot.control.controllers`; its
             ``x_eq[0]`` is the set point ``q1*`` of the criteria.
         x0s: (N, n) initial plant states (any velocities).
@@ -438,8 +462,8 @@ def sweep(
     Returns:
         A :class:`SweepResult`.
     """
-    plan = _plan(plant, params, controller, x0s, dt, criteria, certificate, devices, slots, chunk,
-                 progress is not None, q1_star)
+    plan = _plan(plant, controller, x0s, dt, criteria, certificate, devices, slots, chunk, progress is not None,
+                 q1_star)
     _await_ahead(plan.key)
     fn, args, n_ic, n_dev = plan.fn, plan.args, plan.n_ic, plan.n_dev
     tag = -1

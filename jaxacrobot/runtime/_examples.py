@@ -94,8 +94,9 @@ def example_document(
     Returns:
         A JSON-ready dict.
     """
+    set_point = {"x_eq": [math.pi / 4, -0.3, 0.0, 0.0], "u_eq": 0.5}
     if controller == "lqr":
-        ctrl: dict[str, Any] = {"kind": "state_feedback", "K": [list(PAPER_LQR_K)], "dt": dt}
+        ctrl: dict[str, Any] = {"kind": "state_feedback", "K": list(PAPER_LQR_K), **set_point, "dt": dt}
     else:
         A, B, C, D = random_stable_controller(n_states, seed)
         Ad, Bd, Cd, Dd = discretize(A, B, C, D, dt, method)
@@ -105,6 +106,7 @@ def example_document(
             "B": B.tolist(),
             "C": C.tolist(),
             "D": D.tolist(),
+            **set_point,
             "discrete": {"method": method, "dt": dt, "Ad": Ad.tolist(), "Bd": Bd.tolist(),
                          "Cd": Cd.tolist(), "Dd": Dd.tolist()},
         }
@@ -122,7 +124,6 @@ def example_document(
         "format_version": FORMAT_VERSION,
         "jaxacrobot_version": "0.1.0",
         "model": {"preset": "example", "r": 0.625, "m1": 1.0, "m2": 1.0},
-        "set_point": {"x_eq": [math.pi / 4, -0.3, 0.0, 0.0], "u_eq": 0.5},
         "controller": ctrl,
         "limits": example_limits(),
         "velocity_filter": {"cutoff_hz": 50.0},

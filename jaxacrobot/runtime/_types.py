@@ -5,8 +5,6 @@ They are plain tuples (``typing.NamedTuple``) because the control loop builds on
 step and a tuple is the cheapest immutable record Python has.
 """
 
-from __future__ import annotations
-
 import enum
 from typing import NamedTuple
 

@@ -1,10 +1,15 @@
 """Controller artifacts: the versioned JSON document that carries a design onto the robot.
 
-An artifact is one JSON object (``format = "jaxacrobot.controller"``, ``format_version = 1``)
-holding the set point, the controller (static state feedback, or a dynamic linear controller with
-its continuous-time realization and its discretization), the safety limits, the velocity filter,
-the actuator (ideal torque, or the pneumatic cylinder with its force loop) and a SHA-256 checksum
-of the rest of the document. The full schema is in ``docs/runtime.md``.
+An artifact is one JSON object (``format = "jaxacrobot.controller"``, ``format_version = 2``)
+holding the controller (static state feedback, or a dynamic linear controller with its
+continuous-time realization and its discretization) with its set point, the safety limits, the
+velocity filter, the actuator (ideal torque, or the pneumatic cylinder with its force loop) and
+a SHA-256 checksum of the rest of the document. The full schema is in ``docs/runtime.md``.
+
+The ``controller`` group is the package's one JSON form of a controller
+(``jaxacrobot.control.controllers.to_dict``: ``kind``, ``K`` or ``A, B, C, D``, ``x_eq``,
+``u_eq``) with the runtime's sample period ``dt`` (and, for a dynamic controller, its
+``discrete`` realization); this loader reads it with numpy alone.
 
 :func:`load_artifact` refuses anything it does not fully understand: a missing or unknown key,
 a wrong shape, a non-finite number, limits out of order, a non-positive area or volume, a
@@ -30,14 +35,13 @@ from typing import Any, Literal
 import numpy as np
 
 FORMAT = "jaxacrobot.controller"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 _TOP_KEYS = (
     "format",
     "format_version",
     "jaxacrobot_version",
     "model",
-    "set_point",
     "controller",
     "limits",
     "velocity_filter",
@@ -270,10 +274,10 @@ class Artifact:
     """A validated controller artifact (all arrays read-only float64).
 
     Attributes:
-        format_version: document format version (1).
+        format_version: document format version (2).
         jaxacrobot_version: version of the package that wrote it.
         model: read-only mapping of the model parameters the design used (informational).
-        set_point: the equilibrium.
+        set_point: the equilibrium (the controller group's ``x_eq``, ``u_eq``).
         controller: :class:`StateFeedback` or :class:`LinearController`.
         limits: safety limits.
         velocity_filter: rate estimator settings.
@@ -634,7 +638,11 @@ def _parse_limits(doc: Mapping[str, Any]) -> Limits:
     return lim
 
 
-def _parse_controller(doc: Any) -> StateFeedback | LinearController:
+def _parse_set_point(d: Mapping[str, Any]) -> SetPoint:
+    return SetPoint(x_eq=_array(d, "x_eq", "controller", ((4,),)), u_eq=_num(d, "u_eq", "controller"))
+
+
+def _parse_controller(doc: Any) -> tuple[StateFeedback | LinearController, SetPoint]:
     path = "controller"
     if not isinstance(doc, Mapping):
         raise _fail(path, f"expected an object, got {type(doc).__name__}")
@@ -642,16 +650,17 @@ def _parse_controller(doc: Any) -> StateFeedback | LinearController:
         raise _fail("controller.kind", "missing required key")
     kind = _str(doc, "kind", path, ("state_feedback", "linear"))
     if kind == "state_feedback":
-        d = _keys(doc, path, ("kind", "K", "dt"))
-        K = _array(d, "K", path, ((1, 4), (4,))).reshape(4)
-        return StateFeedback(K=_frozen(K), dt=_positive(d, "dt", path))
-    d = _keys(doc, path, ("kind", "A", "B", "C", "D", "discrete"))
+        d = _keys(doc, path, ("kind", "K", "x_eq", "u_eq", "dt"))
+        K = _array(d, "K", path, ((4,),))
+        return StateFeedback(K=_frozen(K), dt=_positive(d, "dt", path)), _parse_set_point(d)
+    d = _keys(doc, path, ("kind", "A", "B", "C", "D", "x_eq", "u_eq", "discrete"))
     A_shape = _shape_of(d["A"], "controller.A")
     if len(A_shape) != 2 or A_shape[0] != A_shape[1] or A_shape[0] < 1:
         raise _fail("controller.A", f"expected a square matrix (n, n) with n >= 1, got {A_shape}")
     n = A_shape[0]
     shapes = {"A": (n, n), "B": (n, 4), "C": (1, n), "D": (1, 4)}
     mats = {k: _array(d, k, path, (s,)) for k, s in shapes.items()}
+    set_point = _parse_set_point(d)
     dpath = "controller.discrete"
     dd = _keys(d["discrete"], dpath, ("method", "dt", "Ad", "Bd", "Cd", "Dd"))
     method = _str(dd, "method", dpath, ("zoh", "tustin"))
@@ -659,7 +668,7 @@ def _parse_controller(doc: Any) -> StateFeedback | LinearController:
     dmats = {k + "d": _array(dd, k + "d", dpath, (s,)) for k, s in shapes.items()}
     c = LinearController(method=method, dt=dt, **mats, **dmats)
     _check_discretization(c, dpath)
-    return c
+    return c, set_point
 
 
 def _parse_actuator(doc: Any) -> Actuator:
@@ -735,7 +744,9 @@ def from_document(doc: Mapping[str, Any], *, verify_checksum: bool = True) -> Ar
     version = doc["format_version"]
     if not isinstance(version, int) or isinstance(version, bool) or version != FORMAT_VERSION:
         raise _fail(
-            "format_version", f"unsupported version {version!r} (this runtime reads {FORMAT_VERSION})"
+            "format_version",
+            f"unsupported version {version!r} (this runtime reads {FORMAT_VERSION}; re-export the design "
+            "with `jaxacrobot export`)",
         )
     required = _TOP_KEYS if verify_checksum else tuple(k for k in _TOP_KEYS if k != "sha256")
     for key in required:
@@ -753,22 +764,18 @@ def from_document(doc: Mapping[str, Any], *, verify_checksum: bool = True) -> Ar
 
     limits = _parse_limits(doc["limits"])
 
-    sp = _keys(doc["set_point"], "set_point", ("x_eq", "u_eq"))
-    set_point = SetPoint(
-        x_eq=_array(sp, "x_eq", "set_point", ((4,),)), u_eq=_num(sp, "u_eq", "set_point")
-    )
+    controller, set_point = _parse_controller(doc["controller"])
     if not abs(set_point.u_eq) <= limits.torque_max:
         raise _fail(
-            "set_point.u_eq",
+            "controller.u_eq",
             f"|u_eq| = {abs(set_point.u_eq)} exceeds limits.torque_max = {limits.torque_max}",
         )
     q1e, q2e = float(set_point.x_eq[0]), float(set_point.x_eq[1])
     if not limits.q1_min <= q1e <= limits.q1_max:
-        raise _fail("set_point.x_eq", f"q1 = {q1e} outside [limits.q1_min, limits.q1_max]")
+        raise _fail("controller.x_eq", f"q1 = {q1e} outside [limits.q1_min, limits.q1_max]")
     if not limits.q2_min <= q2e <= limits.q2_max:
-        raise _fail("set_point.x_eq", f"q2 = {q2e} outside [limits.q2_min, limits.q2_max]")
+        raise _fail("controller.x_eq", f"q2 = {q2e} outside [limits.q2_min, limits.q2_max]")
 
-    controller = _parse_controller(doc["controller"])
     if not limits.max_frame_age_s > controller.dt:
         raise _fail(
             "limits.max_frame_age_s",

@@ -37,6 +37,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ._types import Command, Reason, SensorFrame, Telemetry
+from .antiwindup import check_gain, observer_gain
 from .artifact import Artifact, LinearController, load_artifact
 
 _new = tuple.__new__  # builds a NamedTuple without the Python-level __new__ (hot path)
@@ -111,7 +112,7 @@ class BalanceRuntime:
             M[:n, :n], M[:n, n:] = c.Ad, c.Bd
             M[n:, :n], M[n:, n:] = c.Cd, c.Dd
             self._M = np.ascontiguousarray(M)
-            # the bound method skips np.dot's keyword and dispatch overhead (~0.6 us per call)
+            # the bound method skips np.dot's keyword and dispatch overhead on every step
             self._Mdot = self._M.dot
             # Two [xk; y] buffers used in turn; the product writes into the other's first n+1.
             self._za = np.zeros(n + 4)
@@ -125,8 +126,6 @@ class BalanceRuntime:
             if anti_windup is None:
                 self._aw = None
             else:
-                from .antiwindup import check_gain, observer_gain
-
                 if isinstance(anti_windup, str):
                     if anti_windup != "observer":
                         raise ValueError(f"anti_windup: expected None, 'observer' or a gain "

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 
 from jaxacrobot._types import Array
 
-__all__ = ["rk4_step", "rollout"]
+__all__ = ["rk4_step", "rollout", "whole_steps"]
 
 VectorField = Callable[[Array, Array], Array]
 
@@ -52,3 +52,15 @@ def rollout(f: VectorField, x0: Array, us: Array, dt: float) -> Array:
 
     _, xs = jax.lax.scan(step, x0, us)
     return jnp.concatenate([x0[None], xs], axis=0)
+
+
+def whole_steps(duration_s: float, dt: float, name: str = "dt") -> int:
+    """The number of steps of ``dt`` in ``duration_s``.
+
+    Raises:
+        ValueError: naming ``name`` when ``duration_s`` is not a whole number of steps.
+    """
+    steps = int(round(duration_s / dt))
+    if steps < 1 or abs(steps * dt - duration_s) > 1e-9 * duration_s:
+        raise ValueError(f"{name}: the horizon {duration_s:g} s is not a whole number of steps of {dt:g} s")
+    return steps

@@ -3,8 +3,8 @@
 Two goals:
 
 * ``count``: maximize the soft fraction of the training grid brought to rest;
-* ``min_radius``: minimize the wheel radius subject to a soft coverage of at least
-  ``coverage`` (co-design; the parametrization must tune ``r``).
+* ``minimize``: minimize one bounded design variable (e.g. the wheel radius ``model.r``)
+  subject to a soft coverage of at least ``coverage`` (co-design).
 
 Constraints ``g(theta) <= 0`` (dimensionless) enter through the augmented Lagrangian
 of Powell-Hestenes-Rockafellar for inequalities,
@@ -13,20 +13,19 @@ of Powell-Hestenes-Rockafellar for inequalities,
 
 * ``gain``: ``||K||_2 / gain_norm_max - 1`` (the paper compared designs "with gains of
   similar magnitude");
-* ``coverage`` (``min_radius`` only): ``coverage - soft fraction``.
+* ``coverage`` (``minimize`` only): ``coverage - soft fraction``.
 
-A torque limit is not a constraint on ``theta`` but part of the plant: the surrogate
-simulates a smooth saturation (:func:`~jaxacrobot.tune.plant.soft_saturate`), the exact
-verification a hard clip. So is the actuator's dynamics: ``fidelity = "lag"`` simulates the
-robot's 5-state torque-lag plant (the force loop as a first-order lag), which is what limits
-an H-infinity design of the cutoffs (a design that ignores the lag destabilizes the loop).
+A torque limit is not a constraint on ``theta`` but part of the plant
+(:class:`~jaxacrobot.model.plant.Saturated`): the surrogate simulates a smooth saturation,
+the exact verification a hard clip. So is the actuator's dynamics: ``fidelity = "lag"``
+simulates the robot's 5-state torque-lag plant (the force loop as a first-order lag), which is
+what limits an H-infinity design of the cutoffs (a design that ignores the lag destabilizes
+the loop).
 """
-
-from __future__ import annotations
 
 import dataclasses
 import math
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -34,12 +33,19 @@ import numpy as np
 from jax.sharding import PartitionSpec
 
 from jaxacrobot._types import Array
+from jaxacrobot.control.controllers import LinearController, StateFeedback
+from jaxacrobot.control.designs import LQR, Gains, Hinf
+from jaxacrobot.control.hinf import hinfsyn
+from jaxacrobot.control.uncertain import generalized_plant, uncertain_linearization
+from jaxacrobot.model.equilibria import equilibrium
+from jaxacrobot.model.plant import Saturated, make_plant
 from jaxacrobot.roa.sweep import device_mesh
-from jaxacrobot.tune.plant import PlantParams, plants
+from jaxacrobot.spec import FieldError
 from jaxacrobot.tune.surrogate import Margins, SurrogateSpec, hard_fraction, margins
+from jaxacrobot.tune.variables import Parametrization
 
-__all__ = ["Constraint", "Goal", "Problem", "Evaluation", "evaluate", "constraint_names", "al_update",
-           "plant_params", "sharded_margins"]
+__all__ = ["Constraint", "Goal", "HinfSynthesisOptions", "Problem", "Evaluation", "Realized", "realize",
+           "evaluate", "constraint_names", "al_update", "sharded_margins"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,57 +56,90 @@ class Constraint:
         torque_limit_Nm: joint-2 torque limit in the simulated plant (N m), or None.
         gain_norm_max: bound on the state-feedback gain's 2-norm (N m per state unit), or None.
         sharpness: even exponent of the surrogate's smooth saturation (dimensionless).
-        fidelity: the simulated plant: ``"rigid"`` (the 4-state Acrobot, torque input) or
-            ``"lag"`` (the robot's 5-state torque-lag plant; enough of a constraint by itself
-            for an H-infinity design, whose gains are not free parameters).
     """
 
     torque_limit_Nm: float | None = None
     gain_norm_max: float | None = None
     sharpness: float = 8.0
-    fidelity: str = "rigid"
 
     def __post_init__(self):
-        if self.fidelity not in ("rigid", "lag"):
-            raise ValueError(f"constraint.fidelity: expected \"rigid\" or \"lag\", got {self.fidelity!r}")
         for name in ("torque_limit_Nm", "gain_norm_max"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
-                raise ValueError(f"constraint.{name}: must be a finite number > 0, got {v!r}")
+                raise FieldError("Constraint", name, f"must be a finite number > 0, got {v!r}")
         if not (self.sharpness >= 2 and float(self.sharpness).is_integer() and int(self.sharpness) % 2 == 0):
-            raise ValueError(f"constraint.sharpness: must be an even integer >= 2, got {self.sharpness!r}")
-        if self.torque_limit_Nm is None and self.gain_norm_max is None and self.fidelity == "rigid":
-            raise ValueError("constraint: state torque_limit_Nm and/or gain_norm_max (with unlimited torque, "
-                             "larger gains always enlarge the basin)")
+            raise FieldError("Constraint", "sharpness", f"must be an even integer >= 2, got {self.sharpness!r}")
 
-    def to_dict(self) -> dict:
-        out = {}
-        if self.fidelity == "lag":
-            out["plant"] = ("torque-lag (5 states: the force loop as a first-order lag, "
-                            "jaxacrobot.model.robot.lag_dynamics), in the surrogate and the exact sweep")
-            if self.torque_limit_Nm is None:
-                out["torque_limit_Nm"] = None
-        if self.torque_limit_Nm is not None:
-            out["torque_limit_Nm"] = self.torque_limit_Nm
-            out["surrogate_saturation"] = f"u / (1 + (u / limit)^{int(self.sharpness)})^(1/{int(self.sharpness)})"
-            out["exact_saturation"] = "hard clip"
-        if self.gain_norm_max is not None:
-            out["gain_norm_max"] = self.gain_norm_max
-        return out
+    @property
+    def limit(self) -> float:
+        """The torque limit (N m), ``inf`` for none."""
+        return math.inf if self.torque_limit_Nm is None else float(self.torque_limit_Nm)
+
+    def plant(self, plant, smooth: bool) -> Saturated:
+        """``plant`` behind this constraint's torque limit: smooth (surrogate) or hard (exact)."""
+        return Saturated(plant, self.limit, smooth, float(self.sharpness))
 
 
 @dataclasses.dataclass(frozen=True)
 class Goal:
-    """``kind = "count"`` or ``"min_radius"`` (with the soft ``coverage`` it must reach)."""
+    """What to optimize.
 
-    kind: str = "count"
-    coverage: float = 0.95
+    Attributes:
+        kind: ``"count"`` (the soft count) or ``"minimize"`` (a bounded variable, with the soft
+            ``coverage`` as a constraint).
+        variable: the minimized variable's path (``"model.r"``), for ``"minimize"``.
+        coverage: ``"minimize"``: the fraction of the training grid to cover (default 0.95).
+        bisect_steps: ``"minimize"``: exact bisection steps on the variable with the others
+            held at the tuned values, done by the tuning driver (0 = off; default 6).
+    """
+
+    kind: Literal["count", "minimize"] = "count"
+    variable: str | None = None
+    coverage: float | None = None
+    bisect_steps: int | None = None
 
     def __post_init__(self):
-        if self.kind not in ("count", "min_radius"):
-            raise ValueError(f"goal.kind: expected \"count\" or \"min_radius\", got {self.kind!r}")
+        if self.kind not in ("count", "minimize"):
+            raise FieldError("Goal", "kind", f"expected 'count' or 'minimize', got {self.kind!r}")
+        if self.kind == "count":
+            for name in ("variable", "coverage", "bisect_steps"):
+                if getattr(self, name) is not None:
+                    raise FieldError("Goal", name, "only with kind = \"minimize\"")
+            return
+        if self.variable is None:
+            raise FieldError("Goal", "variable", "required with kind = \"minimize\" (e.g. \"model.r\")")
+        if self.coverage is None:
+            object.__setattr__(self, "coverage", 0.95)
+        if self.bisect_steps is None:
+            object.__setattr__(self, "bisect_steps", 6)
         if not 0.0 < self.coverage <= 1.0:
-            raise ValueError(f"goal.coverage: must be in (0, 1], got {self.coverage!r}")
+            raise FieldError("Goal", "coverage", f"must be in (0, 1], got {self.coverage!r}")
+        if self.bisect_steps < 0:
+            raise FieldError("Goal", "bisect_steps", f"expected an integer >= 0, got {self.bisect_steps!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class HinfSynthesisOptions:
+    """How the tuning loop synthesizes H-infinity designs (its gamma bisection).
+
+    Attributes:
+        gamma_range: ``(gamma_min, gamma_max)`` of the bisection.
+        rtol: the bisection's relative accuracy of ``gamma_opt``.
+        gamma: synthesize at this fixed level instead (no bisection; ``ok`` is False where it
+            is not achievable).
+    """
+
+    gamma_range: tuple[float, float] = (1e-6, 1e6)
+    rtol: float = 1e-7
+    gamma: float | None = None
+
+    def __post_init__(self):
+        lo, hi = self.gamma_range
+        if not 0.0 < lo < hi:
+            raise FieldError("HinfSynthesisOptions", "gamma_range",
+                             f"expected 0 < gamma_min < gamma_max, got {list(self.gamma_range)}")
+        if not 0.0 < self.rtol < 0.1:
+            raise FieldError("HinfSynthesisOptions", "rtol", f"must be in (0, 0.1), got {self.rtol!r}")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -108,33 +147,67 @@ class Problem:
     """Everything the objective needs; jitted functions close over it (cached by value).
 
     Attributes:
-        parametrization: e.g. :class:`~jaxacrobot.tune.parametrize.LQRParametrization`.
+        parametrization: the start and the tuned variables.
         constraint: the actuator constraint.
         goal: what to optimize.
-        x0s: (N, 4) training initial conditions (numpy).
+        x0s: (N, n) training initial conditions (numpy).
         spec: the surrogate's settings.
+        q1: the set point (rad), None for upright.
+        fidelity: the simulated plant, ``"ideal"`` or ``"lag"``.
+        synthesis: how H-infinity designs are synthesized.
         penalty: ``mu`` of the augmented Lagrangian.
         devices: host devices to shard the initial conditions over (0 = all).
     """
 
-    parametrization: object
+    parametrization: Parametrization
     constraint: Constraint
     goal: Goal
     x0s: np.ndarray
     spec: SurrogateSpec
+    q1: float | None = None
+    fidelity: Literal["ideal", "lag"] = "ideal"
+    synthesis: HinfSynthesisOptions = HinfSynthesisOptions()
     penalty: float = 20.0
     devices: int = 0
 
     def __post_init__(self):
-        if self.goal.kind == "min_radius" and getattr(self.parametrization, "radius", None) is None:
-            raise ValueError("goal.kind: \"min_radius\" needs a tuned radius (design.r_bounds)")
+        if self.goal.kind == "minimize":
+            names = self.parametrization.names
+            if self.goal.variable not in names or \
+                    self.parametrization.variables[names.index(self.goal.variable)].scale != "bounded":
+                raise FieldError("", "goal.variable", f"{self.goal.variable!r} must be a bounded [[variable]]")
+        if self.fidelity not in ("ideal", "lag"):
+            raise FieldError("", "plant.fidelity", f"tuning simulates \"ideal\" or \"lag\", got {self.fidelity!r}")
         x0s = np.array(self.x0s, dtype=np.float64)
         x0s.setflags(write=False)
         object.__setattr__(self, "x0s", x0s)
+        # the uncertainty model of an H-infinity design does not depend on theta unless the
+        # model is tuned: computed once here, as constants
+        design = self.parametrization.candidate.controller
+        fixed_model = not any(n.startswith("model") for n in self.parametrization.names)
+        unc = None
+        if isinstance(design, Hinf) and fixed_model:
+            lo, hi = (math.radians(v) for v in design.q1_range_deg)
+            with jax.ensure_compile_time_eval():
+                unc = uncertain_linearization(self.parametrization.candidate.model, lo, hi, design.points)
+            unc = jax.tree_util.tree_map(np.asarray, unc)
+        object.__setattr__(self, "_uncertainty", unc)
+
+    @property
+    def hinf(self) -> bool:
+        """True when the tuned design is an H-infinity synthesis."""
+        return isinstance(self.parametrization.candidate.controller, Hinf)
+
+    @property
+    def max_devices(self) -> int:
+        # an H-infinity surrogate runs on one device: jitted with the synthesis and sharded over
+        # 2 host devices it hung (every thread idle, docs/hinf.md "Large vmaps on CPU")
+        return 1 if self.hinf else self.x0s.shape[0]
 
     def _key(self):
-        return (self.parametrization, self.constraint, self.goal, self.x0s.shape, self.x0s.tobytes(), self.spec,
-                self.penalty, self.devices)
+        goal = (self.goal.kind, self.goal.variable, self.goal.coverage)  # bisect_steps is the driver's
+        return (self.parametrization, self.constraint, goal, self.x0s.shape, self.x0s.tobytes(), self.spec,
+                self.q1, self.fidelity, self.synthesis, self.penalty, self.devices)
 
     # compared by value, so that jitted objectives are cached across identical problems
     def __eq__(self, other):
@@ -144,12 +217,61 @@ class Problem:
         return hash(self._key())
 
 
+class Realized(NamedTuple):
+    """A candidate as the surrogate simulates it.
+
+    Attributes:
+        plant: the simulated plant (without the torque limit).
+        controller: the controller.
+        ok: () bool, the synthesis succeeded.
+        info: what the synthesis reports (``gamma``, ``gamma_opt`` of an H-infinity design).
+    """
+
+    plant: object
+    controller: object
+    ok: Array
+    info: dict
+
+
+def realize(problem: Problem, candidate) -> Realized:
+    """The plant and controller of a candidate (pure JAX, differentiable in its fields).
+
+    A failed H-infinity synthesis (``ok`` False, NaN-filled under ``jit``) gives the zero
+    controller (``u = u_eq``), so nothing non-finite reaches the simulation or its tangents.
+    """
+    p, design = candidate.model, candidate.controller
+    plant = make_plant(p, problem.fidelity)
+    if isinstance(design, LQR):
+        res = design.solve(p, problem.q1)
+        return Realized(plant, StateFeedback(res.K, res.x_eq, res.u_eq), res.ok, {})
+    if isinstance(design, Gains):
+        return Realized(plant, design.build(p, problem.q1, problem.fidelity), jnp.asarray(True), {})
+    if isinstance(design, Hinf):
+        start = problem.parametrization.candidate
+        same = (p is start.model and isinstance(start.controller, Hinf)
+                and (design.q1_range_deg, design.points) == (start.controller.q1_range_deg, start.controller.points))
+        unc = problem._uncertainty if same else None
+        if unc is None:
+            lo, hi = (math.radians(v) for v in design.q1_range_deg)
+            unc = uncertain_linearization(p, lo, hi, design.points)
+        P = generalized_plant(unc, design.weights)
+        opt = problem.synthesis
+        lo, hi = opt.gamma_range
+        res = hinfsyn(P, nmeas=4, ncon=1, gamma=opt.gamma, margin=design.margin, gamma_min=lo, gamma_max=hi,
+                      rtol=opt.rtol)
+        ok = jnp.asarray(res.ok)
+        mats = tuple(jnp.where(ok, m, 0.0) for m in res.controller)  # select: NaNs never enter
+        x4, tau = equilibrium(p, problem.q1)
+        return Realized(plant, LinearController(*mats, x4, tau), ok, {"gamma": res.gamma, "gamma_opt": res.gamma_opt})
+    raise ValueError(f"controller: cannot tune a {type(design).__name__}")
+
+
 def constraint_names(problem: Problem) -> tuple[str, ...]:
     """Names of the constraints ``g <= 0`` of the problem, in multiplier order."""
     names = []
     if problem.constraint.gain_norm_max is not None:
         names.append("gain")
-    if problem.goal.kind == "min_radius":
+    if problem.goal.kind == "minimize":
         names.append("coverage")
     return tuple(names)
 
@@ -159,13 +281,13 @@ class Evaluation(NamedTuple):
 
     Attributes:
         loss: the augmented Lagrangian.
-        objective: the goal's term alone (``-soft`` or the normalized radius).
+        objective: the goal's term alone (``-soft`` or the normalized minimized variable).
         soft: soft fraction at rest at the evaluation's temperature.
         hard: fraction with margin > 0 (the surrogate's hard count / N).
         diverged: fraction frozen by the surrogate's box.
         g: constraint values (<= 0 feasible).
-        gain_norm: ``||K||_2`` (``||D||_2`` of a dynamic controller, see :func:`static_gain`).
-        r: wheel radius (m).
+        gain_norm: ``||K||_2`` (``||D||_2`` of a dynamic controller: its direct gain).
+        values: (n_variables,) the tuned fields' values.
         ok: the synthesis succeeded.
     """
 
@@ -176,17 +298,11 @@ class Evaluation(NamedTuple):
     diverged: Array
     g: Array
     gain_norm: Array
-    r: Array
+    values: Array
     ok: Array
 
 
-def plant_params(problem: Problem, acrobot) -> PlantParams:
-    limit = problem.constraint.torque_limit_Nm
-    return PlantParams(acrobot, jnp.asarray(math.inf if limit is None else limit),
-                       jnp.asarray(float(problem.constraint.sharpness)))
-
-
-def sharded_margins(problem: Problem, params: PlantParams, controller, temperature) -> Margins:
+def sharded_margins(problem: Problem, plant, controller, temperature) -> Margins:
     """:func:`~jaxacrobot.tune.surrogate.margins` of the training grid, sharded over devices.
 
     The initial-condition axis is split over a :class:`jax.sharding.Mesh` with
@@ -195,62 +311,57 @@ def sharded_margins(problem: Problem, params: PlantParams, controller, temperatu
     """
     x0s = jnp.asarray(problem.x0s)
     n = x0s.shape[0]
-    n_dev = min(problem.devices or len(jax.devices()), len(jax.devices()), n,
-                getattr(problem.parametrization, "max_devices", n))
-    smooth = plants(problem.constraint.fidelity)[0]
-    run = lambda pp, c, t, x: margins(smooth, pp, c, x, problem.spec, t)
+    n_dev = min(problem.devices or len(jax.devices()), len(jax.devices()), n, problem.max_devices)
+    run = lambda pl, c, t, x: margins(pl, c, x, problem.spec, t)
     if n_dev == 1:
-        return run(params, controller, temperature, x0s)
+        return run(plant, controller, temperature, x0s)
     pad = (-n) % n_dev
     x0s = jnp.concatenate([x0s, jnp.tile(x0s[:1], (pad, 1))], axis=0)
     mesh = device_mesh(n_dev)
     rep, ic = PartitionSpec(), PartitionSpec("ic")
     out = jax.shard_map(run, mesh=mesh, in_specs=(rep, rep, rep, ic), out_specs=ic, check_vma=False)(
-        params, controller, temperature, x0s)
+        plant, controller, temperature, x0s)
     return Margins(out.margin[:n], out.diverged[:n], out.dwell[:n])
-
-
-def static_gain(controller) -> Array:
-    """``K`` of a state feedback; for a dynamic controller its direct feedthrough ``D``
-    (the high-frequency gain), reported as ``gain_norm`` (only state feedback is bounded)."""
-    return controller.K if hasattr(controller, "K") else controller.D
 
 
 def _psi(g, lam, mu):
     return 0.5 * mu * jnp.maximum(0.0, g + lam / mu) ** 2 - 0.5 * lam**2 / mu
 
 
-def evaluate(problem: Problem, theta: dict, temperature: Array, multipliers: Array) -> tuple[Array, Evaluation]:
+def evaluate(problem: Problem, theta, temperature: Array, multipliers: Array) -> tuple[Array, Evaluation]:
     """The augmented Lagrangian of the problem at ``theta`` (pure; differentiate with ``jax.grad``).
 
     Args:
         problem: the problem.
-        theta: the parametrization's unconstrained parameters.
+        theta: the parametrization's unconstrained coordinates (a tuple of () arrays).
         temperature: () sigmoid temperature of the soft count (margin units, natural log).
         multipliers: (n_constraints,) current multipliers, >= 0.
 
     Returns:
         ``(loss, Evaluation)``.
     """
-    design = problem.parametrization.build(theta)
-    m = sharded_margins(problem, plant_params(problem, design.acrobot), design.controller, temperature)
+    par = problem.parametrization
+    r = realize(problem, par.candidate_at(theta))
+    plant = problem.constraint.plant(r.plant, smooth=True)
+    m = sharded_margins(problem, plant, r.controller, temperature)
     soft = jnp.mean(m.dwell)
-    K = jnp.ravel(static_gain(design.controller))
+    K = jnp.ravel(r.controller.direct_gain())
     gain_norm = jnp.sqrt(jnp.sum(K * K))
     gs = []
     if problem.constraint.gain_norm_max is not None:
         gs.append(gain_norm / problem.constraint.gain_norm_max - 1.0)
-    r = jnp.asarray(design.acrobot.r, dtype=jnp.float64)
-    if problem.goal.kind == "min_radius":
-        lo, hi = problem.parametrization.radius
-        objective = (r - lo) / (hi - lo)
+    values = jnp.stack([jnp.asarray(v, dtype=jnp.float64) for v in par.values(theta)])
+    if problem.goal.kind == "minimize":
+        i = par.index(problem.goal.variable)
+        var = par.variables[i]
+        objective = (values[i] - var.lo) / (var.hi - var.lo)
         gs.append(problem.goal.coverage - soft)
     else:
         objective = -soft
     g = jnp.stack(gs) if gs else jnp.zeros((0,))
     loss = objective + jnp.sum(_psi(g, multipliers, problem.penalty))
     ev = Evaluation(loss, objective, soft, hard_fraction(m.margin), jnp.mean(m.diverged.astype(jnp.float64)),
-                    jax.lax.stop_gradient(g), gain_norm, r, design.ok)
+                    jax.lax.stop_gradient(g), gain_norm, values, r.ok)
     return loss, ev
 
 

@@ -25,18 +25,19 @@ import math
 import os
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Literal
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
+from jaxacrobot.spec import FieldError
 from jaxacrobot.tune.objective import Problem, al_update, constraint_names, evaluate
 
 __all__ = ["OptimizerSpec", "OptimizeResult", "optimize", "value_and_grad_fn", "select_best", "temperature_at"]
 
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,35 +56,39 @@ class OptimizerSpec:
         gradient: ``"forward"`` (jacfwd) or ``"reverse"`` (grad through checkpoints).
         exact_every: also record the exact count every this many iterations (0 = never).
         checkpoint_every: write a checkpoint every this many iterations (0 = never).
+        penalty: ``mu`` of the augmented Lagrangian (the problem's, see
+            :mod:`jaxacrobot.tune.objective`).
     """
 
     iterations: int = 40
     learning_rate: float = 0.05
-    schedule: str = "cosine"
+    schedule: Literal["cosine", "exponential", "constant"] = "cosine"
     final_lr_fraction: float = 0.1
     temperature: tuple[float, float] = (2.0, 0.5)
     clip_norm: float = 1.0
-    gradient: str = "forward"
+    gradient: Literal["forward", "reverse"] = "forward"
     exact_every: int = 0
     checkpoint_every: int = 5
+    penalty: float = 20.0
 
     def __post_init__(self):
+        owner = "OptimizerSpec"
         if not (isinstance(self.iterations, int) and self.iterations >= 0):
-            raise ValueError(f"optimizer.iterations: must be an integer >= 0, got {self.iterations!r}")
+            raise FieldError(owner, "iterations", f"must be an integer >= 0, got {self.iterations!r}")
         if self.schedule not in ("cosine", "exponential", "constant"):
-            raise ValueError(f"optimizer.schedule: expected cosine, exponential or constant, got {self.schedule!r}")
+            raise FieldError(owner, "schedule", f"expected cosine, exponential or constant, got {self.schedule!r}")
         if self.gradient not in ("forward", "reverse"):
-            raise ValueError(f"optimizer.gradient: expected forward or reverse, got {self.gradient!r}")
-        for name in ("learning_rate", "final_lr_fraction", "clip_norm"):
+            raise FieldError(owner, "gradient", f"expected forward or reverse, got {self.gradient!r}")
+        for name in ("learning_rate", "final_lr_fraction", "clip_norm", "penalty"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"optimizer.{name}: must be a finite number > 0, got {v!r}")
+                raise FieldError(owner, name, f"must be a finite number > 0, got {v!r}")
         if len(self.temperature) != 2 or not all(math.isfinite(t) and t > 0 for t in self.temperature):
-            raise ValueError(f"optimizer.temperature: expected [start, end] > 0, got {self.temperature!r}")
+            raise FieldError(owner, "temperature", f"expected [start, end] > 0, got {self.temperature!r}")
         for name in ("exact_every", "checkpoint_every"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 0):
-                raise ValueError(f"optimizer.{name}: must be an integer >= 0, got {v!r}")
+                raise FieldError(owner, name, f"must be an integer >= 0, got {v!r}")
 
     def learning_rate_schedule(self) -> Callable:
         n = max(1, self.iterations)
@@ -160,21 +165,24 @@ class OptimizeResult:
         rows: one dict per evaluated iterate (the ``history.csv`` rows).
         finished: all iterations done (False when stopped by ``max_new_iterations``).
         best: index into ``rows`` of the selected iterate (see :func:`select_best`).
-        theta_best: its parameters.
+        theta_best: its parameters (a tuple in the parametrization's order).
     """
 
     rows: list
     finished: bool
     best: int | None
-    theta_best: dict | None
+    theta_best: tuple | None
 
 
 def _row(problem, k, t, lr, ev, grad, lam, theta, cnames, elapsed):
     n = int(np.asarray(problem.x0s).shape[0])
+    names = problem.parametrization.names
     row = {"iteration": k, "temperature": t, "learning_rate": lr, "loss": float(ev.loss),
            "objective": float(ev.objective), "soft_count": float(ev.soft) * n,
            "hard_count": int(round(float(ev.hard) * n)), "diverged": int(round(float(ev.diverged) * n)),
-           "gain_norm": float(ev.gain_norm), "r": float(ev.r), "lqr_ok": bool(ev.ok)}
+           "gain_norm": float(ev.gain_norm), "ok": bool(ev.ok)}
+    for name, v in zip(names, np.asarray(ev.values)):
+        row[f"value_{name}"] = float(v)
     for i, c in enumerate(cnames):
         row[f"g_{c}"] = float(ev.g[i])
         row[f"lambda_{c}"] = float(lam[i])
@@ -184,8 +192,8 @@ def _row(problem, k, t, lr, ev, grad, lam, theta, cnames, elapsed):
         leaves = [np.asarray(v) for v in jax.tree_util.tree_leaves(grad)]
         row["grad_finite"] = bool(all(np.all(np.isfinite(v)) for v in leaves))
         row["grad_norm"] = float(np.sqrt(sum(float(np.sum(v * v)) for v in leaves))) if row["grad_finite"] else ""
-    for name in sorted(theta):
-        row[f"theta_{name}"] = float(theta[name])
+    for name, v in zip(names, theta):
+        row[f"theta_{name}"] = float(v)
     row["exact_count"] = ""
     row["elapsed_s"] = round(elapsed, 3)
     return row
@@ -198,19 +206,20 @@ def select_best(problem: Problem, rows: list) -> int | None:
     surrogate count, ties to the later iterate. ``min_radius``: among rows whose hard
     count reaches the coverage, the smallest radius; if none does, the largest count.
     """
-    feas = [i for i, r in enumerate(rows) if r["lqr_ok"] and r.get("g_gain", -1.0) <= 0.0]
+    feas = [i for i, r in enumerate(rows) if r["ok"] and r.get("g_gain", -1.0) <= 0.0]
     if not feas:
         return None
-    if problem.goal.kind == "min_radius":
+    if problem.goal.kind == "minimize":
         need = problem.goal.coverage * np.asarray(problem.x0s).shape[0]
         cover = [i for i in feas if rows[i]["hard_count"] >= need - 1e-9]
         if cover:
-            return min(cover, key=lambda i: (rows[i]["r"], -i))
+            return min(cover, key=lambda i: (rows[i][f"value_{problem.goal.variable}"], -i))
     return max(feas, key=lambda i: (rows[i]["hard_count"], i))
 
 
-def theta_of_row(row: dict) -> dict:
-    return {k[len("theta_"):]: jnp.asarray(v, dtype=jnp.float64) for k, v in row.items() if k.startswith("theta_")}
+def theta_of_row(problem: Problem, row: dict) -> tuple:
+    """``theta`` of a history row."""
+    return tuple(jnp.asarray(row[f"theta_{n}"], dtype=jnp.float64) for n in problem.parametrization.names)
 
 
 # ---------------------------------------------------------------- checkpoints (NPZ + JSON)
@@ -226,7 +235,7 @@ def save_checkpoint(workdir: Path, key: str, k_next: int, theta, opt_state, lam,
     import io
 
     workdir.mkdir(parents=True, exist_ok=True)
-    arrays = {f"theta/{n}": np.asarray(v) for n, v in theta.items()}
+    arrays = {f"theta/{i:04d}": np.asarray(v) for i, v in enumerate(theta)}
     for i, leaf in enumerate(jax.tree_util.tree_leaves(opt_state)):
         arrays[f"opt/{i:04d}"] = np.asarray(leaf)
     arrays["lambda"] = np.asarray(lam)
@@ -234,7 +243,7 @@ def save_checkpoint(workdir: Path, key: str, k_next: int, theta, opt_state, lam,
     np.savez(buf, **arrays)
     _atomic_write(workdir / "checkpoint.npz", buf.getvalue())
     meta = {"version": CHECKPOINT_VERSION, "key": key, "next_iteration": k_next, "rows": rows,
-            "theta_names": sorted(theta), "opt_leaves": len(jax.tree_util.tree_leaves(opt_state))}
+            "theta_size": len(theta), "opt_leaves": len(jax.tree_util.tree_leaves(opt_state))}
     _atomic_write(workdir / "checkpoint.json", (json.dumps(meta) + "\n").encode())
 
 
@@ -253,9 +262,9 @@ def load_checkpoint(workdir: Path, key: str, theta0, opt_state0, lam0):
     with np.load(npz_path, allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files}
     leaves0, treedef = jax.tree_util.tree_flatten(opt_state0)
-    if meta["theta_names"] != sorted(theta0) or meta["opt_leaves"] != len(leaves0):
+    if meta["theta_size"] != len(theta0) or meta["opt_leaves"] != len(leaves0):
         raise ValueError(f"{workdir}: checkpoint does not match this run's parameters")
-    theta = {n: jnp.asarray(arrays[f"theta/{n}"]) for n in theta0}
+    theta = tuple(jnp.asarray(arrays[f"theta/{i:04d}"]) for i in range(len(theta0)))
     leaves = []
     for i, ref in enumerate(leaves0):
         a = arrays[f"opt/{i:04d}"]
@@ -348,4 +357,4 @@ def optimize(
             save_checkpoint(wd, key, k + 1, theta, opt_state, lam, rows)
     finished = len(rows) == n_total
     best = select_best(problem, rows) if finished else None
-    return OptimizeResult(rows, finished, best, None if best is None else theta_of_row(rows[best]))
+    return OptimizeResult(rows, finished, best, None if best is None else theta_of_row(problem, rows[best]))

@@ -1,7 +1,8 @@
 """Derivative-free baseline: random search with the gradient run's number of simulations.
 
 Candidates are drawn uniformly in the parametrization's box (``bounds()``, in ``theta``
-units: log-uniform weights, uniform radius). The gain bound is checked before simulating
+units: log-uniform for log-scale variables, uniform inside a bounded variable's interval), in
+the variables' order. The gain bound is checked before simulating
 (an LQR solve costs nothing next to a simulation), so only feasible candidates are
 simulated and counted; the best is chosen by the same rule as the gradient run's
 (:func:`~jaxacrobot.tune.optimize.select_best`), on the same surrogate. For the
@@ -20,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxacrobot.tune.objective import Problem, constraint_names
+from jaxacrobot.tune.objective import Problem, constraint_names, realize
 from jaxacrobot.tune.optimize import _row, evaluate_fn, select_best, theta_of_row
 
 __all__ = ["SearchResult", "random_search"]
@@ -33,19 +34,19 @@ class SearchResult:
 
     rows: list
     best: int | None
-    theta_best: dict | None
+    theta_best: tuple | None
     draws: int
 
 
 @functools.lru_cache(maxsize=16)
-def _synthesis_fn(par) -> Callable:
+def _synthesis_fn(problem: Problem) -> Callable:
     """Jitted ``theta -> (||K||_2, ok)``: the feasibility check before a simulation."""
 
     @jax.jit
     def synth(theta):
-        d = par.build(theta)
-        K = jnp.ravel(d.controller.K)
-        return jnp.sqrt(jnp.sum(K * K)), d.ok
+        r = realize(problem, problem.parametrization.candidate_at(theta))
+        K = jnp.ravel(r.controller.direct_gain())
+        return jnp.sqrt(jnp.sum(K * K)), r.ok
 
     return synth
 
@@ -72,22 +73,21 @@ def random_search(
     par = problem.parametrization
     cnames = constraint_names(problem)
     box = par.bounds()
-    names = sorted(box)
     rng = np.random.default_rng(seed)
     gmax = problem.constraint.gain_norm_max
 
     # an LQR solve is free next to a simulation; an H-infinity synthesis is not (it is most of
-    # an evaluation), so HinfCutoffs (precheck = False) simulates every draw: a failed synthesis
-    # counts as a simulation and is never selected (ok False)
-    precheck = getattr(par, "precheck", True)
-    synth = _synthesis_fn(par) if precheck else None
+    # an evaluation), so H-infinity designs simulate every draw: a failed synthesis counts as
+    # a simulation and is never selected (ok False)
+    precheck = not problem.hinf
+    synth = _synthesis_fn(problem) if precheck else None
     ev_fn = evaluate_fn(problem)
     lam = np.zeros(len(cnames))  # numpy inputs throughout: one compile-cache entry (see optimize)
     rows, draws = [], 0
     max_draws = 200 * max(1, simulations) if max_draws is None else max_draws
     while len(rows) < simulations and draws < max_draws:
         draws += 1
-        theta = {n: np.asarray(rng.uniform(*box[n]), dtype=np.float64) for n in names}
+        theta = tuple(np.asarray(rng.uniform(*b), dtype=np.float64) for b in box)
         if precheck:
             norm, ok = synth(theta)
             if not bool(ok) or (gmax is not None and float(norm) > gmax):
@@ -100,4 +100,4 @@ def random_search(
         if progress is not None:
             progress(len(rows), simulations, row)
     best = select_best(problem, rows) if rows else None
-    return SearchResult(rows, best, None if best is None else theta_of_row(rows[best]), draws)
+    return SearchResult(rows, best, None if best is None else theta_of_row(problem, rows[best]), draws)

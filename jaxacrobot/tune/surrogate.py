@@ -35,10 +35,9 @@ See docs/tune.md for the surrogate's fidelity measured against the exact sweep;
 exactness comes from the verification sweep every run ends with.
 """
 
-from __future__ import annotations
-
+import dataclasses
 import math
-from typing import Callable, NamedTuple
+from typing import Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -46,22 +45,26 @@ import jax.numpy as jnp
 from jaxacrobot._types import Array
 from jaxacrobot.control.controllers import closed_loop
 from jaxacrobot.sim.integrate import rk4_step
+from jaxacrobot.spec import FieldError
 
 __all__ = ["SurrogateSpec", "Margins", "margins", "soft_fraction", "hard_fraction"]
 
 _FLOOR = 1e-12  # V floor relative to rho^2: margins are at most log(1e12) = 27.6
 
 
-class SurrogateSpec(NamedTuple):
+@dataclasses.dataclass(frozen=True)
+class SurrogateSpec:
     """How the surrogate simulates and scores (all static).
 
     Attributes:
         dt: RK4 step (s).
         horizon_s: simulated time (s); a whole number of chunks of steps.
         chunk: steps per checkpointed chunk.
-        level_deg: ``rho``, the deviation counted as "at rest" (deg).
+        level_deg: ``rho``, the deviation counted as "at rest" (deg); a tuning config's
+            default is the criteria's tolerance.
         velocity_weight_s: ``w``, the weight of the joint speeds in ``V`` (s).
-        limit_deg: ``|dq1|`` beyond this freezes a run as diverged (deg): the criteria's limit.
+        limit_deg: ``|dq1|`` beyond this freezes a run as diverged (deg): a tuning run takes
+            the criteria's limit (not a config key of its own).
         speed_limit: joint speeds beyond this freeze a run as diverged (rad/s); only an
             overflow guard, far above the speeds of runs that come to rest.
         score: ``"final"``: the soft count is ``sum sigmoid(m / T)`` of the final margin;
@@ -75,29 +78,28 @@ class SurrogateSpec(NamedTuple):
     chunk: int = 40
     level_deg: float = 5.0
     velocity_weight_s: float = 0.25
-    limit_deg: float = 720.0
+    limit_deg: float = dataclasses.field(default=720.0, metadata={"config": False})
     speed_limit: float = 1000.0
-    score: str = "final"
+    score: Literal["final", "dwell"] = "final"
 
     @property
     def steps(self) -> int:
         return int(round(self.horizon_s / self.dt))
 
-    def validate(self) -> "SurrogateSpec":
+    def __post_init__(self):
         for name in ("dt", "horizon_s", "level_deg", "velocity_weight_s", "limit_deg", "speed_limit"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"surrogate.{name}: must be a finite number > 0, got {v!r}")
+                raise FieldError("SurrogateSpec", name, f"must be a finite number > 0, got {v!r}")
         if not (isinstance(self.chunk, int) and self.chunk >= 1):
-            raise ValueError(f"surrogate.chunk: must be an integer >= 1, got {self.chunk!r}")
+            raise FieldError("SurrogateSpec", "chunk", f"must be an integer >= 1, got {self.chunk!r}")
         steps = self.horizon_s / self.dt
         if abs(steps - round(steps)) > 1e-9 * steps:
-            raise ValueError(f"surrogate.dt: the horizon {self.horizon_s:g} s is not a whole number of steps")
+            raise FieldError("SurrogateSpec", "dt", f"the horizon {self.horizon_s:g} s is not a whole number of steps")
         if self.score not in ("final", "dwell"):
-            raise ValueError(f"surrogate.score: expected \"final\" or \"dwell\", got {self.score!r}")
+            raise FieldError("SurrogateSpec", "score", f"expected \"final\" or \"dwell\", got {self.score!r}")
         if self.steps % self.chunk:
-            raise ValueError(f"surrogate.chunk: {self.chunk} does not divide the {self.steps} steps of the horizon")
-        return self
+            raise FieldError("SurrogateSpec", "chunk", f"{self.chunk} does not divide the {self.steps} steps of the horizon")
 
 
 class Margins(NamedTuple):
@@ -115,16 +117,15 @@ class Margins(NamedTuple):
     dwell: Array
 
 
-def margins(plant: Callable, params, controller, x0s: Array, spec: SurrogateSpec,
-            temperature: Array = 1.0) -> Margins:
+def margins(plant, controller, x0s: Array, spec: SurrogateSpec, temperature: Array = 1.0) -> Margins:
     """Simulate every initial condition and score its final state.
 
-    Pure and un-jitted (the caller jits); differentiable in ``params`` and
-    ``controller`` (reverse mode through checkpointed chunks).
+    Pure and un-jitted (the caller jits); differentiable in the plant's parameters and the
+    controller (reverse mode through checkpointed chunks).
 
     Args:
-        plant: ``plant(params, x, u) -> xdot`` for states (n_plant, N), inputs (N,).
-        params: plant parameters (a pytree).
+        plant: a :class:`~jaxacrobot.model.plant.Plant`, simulated in the trailing-batch layout
+            (states (n_plant, N), inputs (N,)).
         controller: a controller of :mod:`jaxacrobot.control.controllers`; its ``x_eq``
             is the set point.
         x0s: (N, n_plant) initial plant states.
@@ -138,7 +139,7 @@ def margins(plant: Callable, params, controller, x0s: Array, spec: SurrogateSpec
     n_plant = x0s.shape[1]
     x_eq = jnp.asarray(controller.x_eq)
     n_meas = x_eq.shape[0]
-    F = closed_loop(lambda x, u: plant(params, x, u), controller, n_plant)
+    F = closed_loop(plant, controller)
     xs0 = x0s.T  # structure of arrays: (n_plant, N)
     xi0 = jnp.concatenate([xs0, controller.initial_state(xs0)], axis=0)
     # set point of the whole closed loop (unmeasured plant states from the first IC)

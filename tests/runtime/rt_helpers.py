@@ -62,6 +62,7 @@ def unstable_doc() -> dict:
     Ad, Bd, Cd, Dd = discretize(A, B, C, D, dt, "zoh")
     doc["controller"] = {
         "kind": "linear", "A": A.tolist(), "B": B.tolist(), "C": C.tolist(), "D": D.tolist(),
+        "x_eq": doc["controller"]["x_eq"], "u_eq": doc["controller"]["u_eq"],
         "discrete": {"method": "zoh", "dt": dt, "Ad": Ad.tolist(), "Bd": Bd.tolist(),
                      "Cd": Cd.tolist(), "Dd": Dd.tolist()},
     }
@@ -70,5 +71,5 @@ def unstable_doc() -> dict:
 
 def eq_frame(doc: dict, t: float = 0.0, dq1: float = 0.0, dq2: float = 0.0):
     """A sensor frame at the set point (plus offsets) with mid-range pressures."""
-    x = doc["set_point"]["x_eq"]
+    x = doc["controller"]["x_eq"]
     return SensorFrame(t, x[0] + dq1, x[1] + dq2, 3.0e5, 2.5e5)

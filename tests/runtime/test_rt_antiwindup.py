@@ -20,11 +20,12 @@ def _integrating_doc(ki: float = 20.0) -> dict:
     A = np.zeros((1, 1))
     B = np.array([[1.0, 0.0, 0.0, 0.0]])
     C = np.array([[-ki]])
-    D = -K
+    D = -K[None, :]
     dt = doc["controller"]["dt"]
     Ad, Bd, Cd, Dd = discretize(A, B, C, D, dt, "zoh")
     doc["controller"] = {
         "kind": "linear", "A": A.tolist(), "B": B.tolist(), "C": C.tolist(), "D": D.tolist(),
+        "x_eq": doc["controller"]["x_eq"], "u_eq": doc["controller"]["u_eq"],
         "discrete": {"method": "zoh", "dt": dt, "Ad": Ad.tolist(), "Bd": Bd.tolist(),
                      "Cd": Cd.tolist(), "Dd": Dd.tolist()},
     }
@@ -70,8 +71,8 @@ def test_back_calculation_bounds_the_state_under_sustained_saturation():
     # and the state is consistent with the limit: its unsaturated output is (about) the limit
     tmax = doc["limits"]["torque_max"]
     d = doc["controller"]["discrete"]
-    y = np.array(eq_frame(doc, t=0.0, dq1=0.6)[1:3] + (0.0, 0.0)) - doc["set_point"]["x_eq"]
-    u = doc["set_point"]["u_eq"] + (np.array(d["Cd"]) @ x_on[-1] + np.array(d["Dd"]) @ y).item()
+    y = np.array(eq_frame(doc, t=0.0, dq1=0.6)[1:3] + (0.0, 0.0)) - doc["controller"]["x_eq"]
+    u = doc["controller"]["u_eq"] + (np.array(d["Cd"]) @ x_on[-1] + np.array(d["Dd"]) @ y).item()
     assert abs(u) < 2.0 * tmax
 
     # recovery: the robot is brought back to the set point slowly (1 s ramp, then held): the

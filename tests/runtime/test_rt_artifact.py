@@ -20,9 +20,9 @@ from jaxacrobot.runtime.artifact import LinearController, StateFeedback, discret
 def test_round_trip_every_example(any_doc, artifact_file):
     path = artifact_file(any_doc)
     art = load_artifact(path)
-    assert art.format_version == 1
+    assert art.format_version == 2
     assert art.sha256 == json.loads(path.read_text())["sha256"]
-    np.testing.assert_array_equal(art.set_point.x_eq, any_doc["set_point"]["x_eq"])
+    np.testing.assert_array_equal(art.set_point.x_eq, any_doc["controller"]["x_eq"])
     assert art.actuator.mode == any_doc["actuator"]["mode"]
     if any_doc["controller"]["kind"] == "linear":
         assert isinstance(art.controller, LinearController)
@@ -48,7 +48,7 @@ def test_checksum_is_sha256_of_canonical_json(artifact_file):
 def test_flat_gain_and_numpy_values_accepted(artifact_file):
     doc = make_doc()
     doc["controller"]["K"] = np.array([1.0, 2.0, 3.0, 4.0])  # flat (4,), numpy
-    doc["set_point"]["u_eq"] = np.float64(0.25)
+    doc["controller"]["u_eq"] = np.float64(0.25)
     art = load_artifact(artifact_file(doc))
     np.testing.assert_array_equal(art.controller.K, [1, 2, 3, 4])
     assert art.set_point.u_eq == 0.25
@@ -96,21 +96,25 @@ _DELETE = object()
 # (document kind, key path to edit, new value, expected message prefix)
 BAD_CASES = [
     ("lqr", "format", "something.else", "format: expected"),
-    ("lqr", "format_version", 2, "format_version: unsupported version 2"),
+    ("lqr", "format_version", 1, "format_version: unsupported version 1 (this runtime reads 2; re-export"),
     ("lqr", "format_version", True, "format_version: unsupported"),
     ("lqr", "jaxacrobot_version", 1, "jaxacrobot_version: expected a string"),
     ("lqr", "model", [1, 2], "model: expected an object"),
     ("lqr", "model.m1", float("inf"), "model.m1: must be finite"),
     ("lqr", "extra", 1, "extra: unknown key"),
     ("lqr", "velocity_filter", _DELETE, "velocity_filter: missing required key"),
-    ("lqr", "set_point.x_eq", [0.7, 0.0, 0.0], "set_point.x_eq: expected shape (4,), got (3,)"),
-    ("lqr", "set_point.x_eq", [0.7, 0.0, "a", 0.0], "set_point.x_eq: expected a number"),
-    ("lqr", "set_point.x_eq", [3.0, 0.0, 0.0, 0.0], "set_point.x_eq: q1 = 3.0 outside"),
-    ("lqr", "set_point.u_eq", 6.0, "set_point.u_eq: |u_eq| = 6.0 exceeds limits.torque_max"),
-    ("lqr", "set_point.u_eq", True, "set_point.u_eq: expected a number, got bool"),
-    ("lqr", "set_point.bogus", 1, "set_point.bogus: unknown key"),
+    ("lqr", "set_point", {"x_eq": [0.7, 0.0, 0.0, 0.0], "u_eq": 0.5}, "set_point: unknown key"),
+    ("lqr", "controller.x_eq", [0.7, 0.0, 0.0], "controller.x_eq: expected shape (4,), got (3,)"),
+    ("lqr", "controller.x_eq", [0.7, 0.0, "a", 0.0], "controller.x_eq: expected a number"),
+    ("lqr", "controller.x_eq", [3.0, 0.0, 0.0, 0.0], "controller.x_eq: q1 = 3.0 outside"),
+    ("lqr", "controller.x_eq", _DELETE, "controller.x_eq: missing required key"),
+    ("lqr", "controller.u_eq", 6.0, "controller.u_eq: |u_eq| = 6.0 exceeds limits.torque_max"),
+    ("lqr", "controller.u_eq", True, "controller.u_eq: expected a number, got bool"),
+    ("hinf", "controller.u_eq", _DELETE, "controller.u_eq: missing required key"),
+    ("lqr", "controller.bogus", 1, "controller.bogus: unknown key"),
     ("lqr", "controller.kind", "pid", "controller.kind: expected one of"),
-    ("lqr", "controller.K", [[1.0, 2.0, 3.0]], "controller.K: expected shape (1, 4) or (4,), got (1, 3)"),
+    ("lqr", "controller.K", [1.0, 2.0, 3.0], "controller.K: expected shape (4,), got (3,)"),
+    ("lqr", "controller.K", [[1.0, 2.0, 3.0, 4.0]], "controller.K: expected shape (4,), got (1, 4)"),
     ("lqr", "controller.K", [[1.0, 2.0], [3.0]], "controller.K: ragged"),
     ("lqr", "controller.dt", 0.0, "controller.dt: must be > 0"),
     ("lqr", "controller.dt", _DELETE, "controller.dt: missing required key"),

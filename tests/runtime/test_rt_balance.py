@@ -17,8 +17,8 @@ class Reference:
 
     def __init__(self, doc):
         self.doc = doc
-        self.x_eq = np.array(doc["set_point"]["x_eq"], dtype=float)
-        self.u_eq = doc["set_point"]["u_eq"]
+        self.x_eq = np.array(doc["controller"]["x_eq"], dtype=float)
+        self.u_eq = doc["controller"]["u_eq"]
         self.lim = doc["limits"]
         self.c = doc["controller"]
         self.fc = doc["velocity_filter"]["cutoff_hz"]
@@ -79,7 +79,7 @@ class Reference:
 def _trajectory(doc, n=400, seed=0):
     """Frames wandering around the set point, inside every limit, with jittered dt."""
     rng = np.random.default_rng(seed)
-    x = doc["set_point"]["x_eq"]
+    x = doc["controller"]["x_eq"]
     t = 5.0
     frames = []
     for i in range(n):
@@ -127,7 +127,7 @@ def test_velocity_filter_exact_for_any_dt():
     omega = 2 * math.pi * doc["velocity_filter"]["cutoff_hz"]
     rate = 0.3  # rad/s on q1
     rng = np.random.default_rng(3)
-    t, q1 = 0.0, doc["set_point"]["x_eq"][0]
+    t, q1 = 0.0, doc["controller"]["x_eq"][0]
     rt.step(SensorFrame(t, q1, -0.3, 3e5, 3e5))
     expected = 0.0
     for _ in range(50):
@@ -152,10 +152,10 @@ def _balanced_pressures(doc, q2, torque):
 
 def test_force_law_zero_error_zero_motion_gives_zero_valve():
     doc = make_doc("lqr")
-    doc["controller"]["K"] = [[0.0, 0.0, 0.0, 0.0]]  # torque = u_eq exactly
+    doc["controller"]["K"] = [0.0, 0.0, 0.0, 0.0]  # torque = u_eq exactly
     rt = runtime_for(doc)
-    q1, q2 = doc["set_point"]["x_eq"][:2]
-    p1, p2 = _balanced_pressures(doc, q2, doc["set_point"]["u_eq"])
+    q1, q2 = doc["controller"]["x_eq"][:2]
+    p1, p2 = _balanced_pressures(doc, q2, doc["controller"]["u_eq"])
     cmd = rt.step(SensorFrame(0.0, q1, q2, p1, p2))  # first frame: rate estimate 0
     tel = rt.telemetry()
     assert tel.force == pytest.approx(tel.force_desired, rel=1e-12)
@@ -186,7 +186,7 @@ def test_force_law_linearizes_chamber_dynamics():
     rt = runtime_for(doc)
     ref = Reference(doc)
     kp = doc["actuator"]["force_loop"]["kp"]
-    q1, q2 = doc["set_point"]["x_eq"][:2]
+    q1, q2 = doc["controller"]["x_eq"][:2]
     rt.step(SensorFrame(0.0, q1, q2, 3e5, 2.5e5))
     q2b = q2 + 4e-4  # moving: q2dot ~ 0.4 rad/s before filtering
     cmd = rt.step(SensorFrame(1e-3, q1 + 1e-4, q2b, 3.05e5, 2.45e5))
@@ -203,17 +203,17 @@ def test_force_error_decays_at_kp():
     """Closed force loop on the chamber ODE (piston held, RK4 between frames): the force error
     decays as exp(-kp t) up to the sample-and-hold error O(kp dt) (dt = 0.1 ms: 3 % bound)."""
     doc = make_doc("lqr")
-    doc["controller"]["K"] = [[0.0, 0.0, 0.0, 0.0]]
+    doc["controller"]["K"] = [0.0, 0.0, 0.0, 0.0]
     doc["controller"]["dt"] = 1e-4
     rt = runtime_for(doc)
     ref = Reference(doc)
     pn = doc["actuator"]["pneumatic"]
     kp = doc["actuator"]["force_loop"]["kp"]
-    q1, q2 = doc["set_point"]["x_eq"][:2]
+    q1, q2 = doc["controller"]["x_eq"][:2]
     S, J = ref.kinematics(q2)
     x = S - doc["actuator"]["cylinder"]["S0"]
-    Fd = doc["set_point"]["u_eq"] / J
-    p1, p2 = _balanced_pressures(doc, q2, doc["set_point"]["u_eq"])
+    Fd = doc["controller"]["u_eq"] / J
+    p1, p2 = _balanced_pressures(doc, q2, doc["controller"]["u_eq"])
     p1 -= 20.0 / pn["A1"]  # 20 N below target
     e0 = p1 * pn["A1"] - p2 * pn["A2"] - pn["P0"] * pn["A0"] - Fd
     dt, n = 1e-4, 500
@@ -241,7 +241,7 @@ def test_torque_mode_ignores_pressures():
     doc = make_doc("lqr", "torque")
     rt = runtime_for(doc)
     cmd = rt.step(eq_frame(doc)._replace(p1=math.nan, p2=-1.0))
-    assert cmd == Command(0.0, doc["set_point"]["u_eq"], False, Reason.OK)
+    assert cmd == Command(0.0, doc["controller"]["u_eq"], False, Reason.OK)
 
 
 def test_dynamic_controller_state_and_reset():

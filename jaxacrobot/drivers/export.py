@@ -1,11 +1,11 @@
-"""JAX designs -> runtime artifacts (``docs/runtime.md``, format version 1).
+"""JAX designs -> runtime artifacts (``docs/runtime.md``, format version 2): ``jaxacrobot export``.
 
-:func:`export_artifact` turns robot parameters (with their :class:`PneumaticActuator`) and a
-4-state controller -- a :class:`~jaxacrobot.control.controllers.StateFeedback` (e.g. from
-:func:`~jaxacrobot.model.robot.robot_lqr` with ``fidelity="ideal"``) or a
+:func:`export_artifact` turns robot parameters (with their pneumatic actuator) and a 4-state
+controller -- a :class:`~jaxacrobot.control.controllers.StateFeedback` or a
 :class:`~jaxacrobot.control.controllers.LinearController` -- into the runtime's versioned
-artifact document; :func:`write_artifact` (re-exported from the runtime) validates it, adds the
-checksum and writes it.
+artifact document, whose ``controller`` group is the controller's one JSON form
+(:func:`~jaxacrobot.control.controllers.to_dict`) plus the sample period;
+:func:`~jaxacrobot.runtime.write_artifact` validates it, adds the checksum and writes it.
 
 Default limits (SI units; every one can be overridden with ``limits={...}``):
 
@@ -30,43 +30,39 @@ from __future__ import annotations
 import math
 from typing import Any, Literal
 
+import control
 import numpy as np
 
-from jaxacrobot.runtime import write_artifact
+from jaxacrobot import __version__
+from jaxacrobot.control.controllers import LinearController, StateFeedback, from_dict, to_dict
+from jaxacrobot.drivers.roa import RoaSpec, setup
+from jaxacrobot.drivers.tune import RESULT_FORMAT as TUNE_RESULT_FORMAT
+from jaxacrobot.drivers.tune import RESULT_VERSION as TUNE_RESULT_VERSION
+from jaxacrobot.model import pneumatic as pn
+from jaxacrobot.model.equilibria import equilibrium
+from jaxacrobot.model.params import AcrobotParams
+from jaxacrobot.runtime import from_document
 from jaxacrobot.runtime.artifact import FORMAT, FORMAT_VERSION
+from jaxacrobot.spec import ConfigError, dump, load
 
-__all__ = ["export_artifact", "discretize_controller", "default_limits", "write_artifact"]
-
-
-def _version() -> str:
-    try:
-        from jaxacrobot import __version__
-
-        return str(__version__)
-    except Exception:  # pragma: no cover
-        return "0.0.0"
+__all__ = ["export_artifact", "discretize_controller", "default_limits", "export_from_spec", "export_from_result"]
 
 
 def discretize_controller(A, B, C, D, dt: float, method: str = "zoh"):
     """``control.sample_system`` of ``(A, B, C, D)``; returns numpy ``(Ad, Bd, Cd, Dd)``."""
-    import control
-
     if method not in ("zoh", "tustin"):
         raise ValueError(f"method: expected 'zoh' or 'tustin', got {method!r}")
-    sysc = control.ss(np.asarray(A, float), np.asarray(B, float), np.asarray(C, float),
-                      np.asarray(D, float))
+    sysc = control.ss(np.asarray(A, float), np.asarray(B, float), np.asarray(C, float), np.asarray(D, float))
     sysd = control.sample_system(sysc, dt, method=method)
     return (np.asarray(sysd.A), np.asarray(sysd.B), np.asarray(sysd.C), np.asarray(sysd.D))
 
 
 def _min_moment_arm(act) -> float:
-    from jaxacrobot.model import pneumatic as pn
-
-    q2 = np.linspace(float(act.q2_min), float(act.q2_max), 201)
+    q2 = np.linspace(float(act.linkage.q2_min), float(act.linkage.q2_max), 201)
     return float(np.min(np.abs(np.asarray(pn.moment_arm(act, q2)))))
 
 
-def default_limits(p, x_eq, u_eq: float, dt: float, mode: str) -> dict[str, float]:
+def default_limits(p: AcrobotParams, x_eq, u_eq: float, dt: float, mode: str) -> dict[str, float]:
     """The default ``limits`` group (see the module docstring)."""
     q1 = float(x_eq[0])
     q2 = float(x_eq[1])
@@ -82,12 +78,12 @@ def default_limits(p, x_eq, u_eq: float, dt: float, mode: str) -> dict[str, floa
     }
     if mode == "pneumatic":
         act = p.actuator
-        g = act.runtime_groups()
-        lim.update(g["limits"])
-        cap = _min_moment_arm(act) * (act.Ps - act.P0) * min(act.A1, act.A2)
+        lim.update(act.runtime_groups()["limits"])
+        ch = act.chambers
+        cap = _min_moment_arm(act) * (ch.Ps - ch.P0) * min(ch.A1, ch.A2)
         lim["torque_max"] = max(0.9 * cap, abs(u_eq) * 1.05)
-        lim["p_min"] = 0.5 * act.P0
-        lim["p_max"] = 1.5 * act.Ps
+        lim["p_min"] = 0.5 * ch.P0
+        lim["p_max"] = 1.5 * ch.Ps
     else:
         lim["q2_min"], lim["q2_max"] = q2 - 1.0, q2 + 1.0
         lim["torque_max"] = max(2.0 * abs(u_eq), 1.0)
@@ -95,7 +91,7 @@ def default_limits(p, x_eq, u_eq: float, dt: float, mode: str) -> dict[str, floa
 
 
 def export_artifact(
-    p,
+    p: AcrobotParams,
     controller,
     *,
     dt: float,
@@ -108,10 +104,9 @@ def export_artifact(
     """The runtime artifact document of a design (without ``sha256``; validated).
 
     Args:
-        p: :class:`~jaxacrobot.model.params.AcrobotParams`; ``p.actuator`` required for
-            ``mode="pneumatic"``.
+        p: the model; ``p.actuator`` required for ``mode="pneumatic"``.
         controller: a 4-state ``StateFeedback`` or ``LinearController`` (its ``x_eq`` and
-            ``u_eq`` become the set point). A 5-state (lag) design is refused: the runtime
+            ``u_eq`` are the set point). A 5-state (lag) design is refused: the runtime
             measures ``[q1, q2, q1dot, q2dot]`` only.
         dt: controller sample period (s).
         method: discretization of a dynamic controller, ``"zoh"`` or ``"tustin"``.
@@ -121,48 +116,39 @@ def export_artifact(
         model_info: extra informational entries for the ``model`` group.
 
     Returns:
-        A JSON-ready dict; :func:`write_artifact` writes it.
+        A JSON-ready dict; :func:`~jaxacrobot.runtime.write_artifact` writes it.
 
     Raises:
         ValueError: wrong controller size, unknown mode/method/limit key, or a document the
             runtime's loader rejects (its message names the key path).
     """
-    from jaxacrobot.control.controllers import LinearController, StateFeedback
-    from jaxacrobot.runtime import from_document
-
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt: must be a positive number of seconds, got {dt!r}")
     if mode not in ("pneumatic", "torque"):
         raise ValueError(f"mode: expected 'pneumatic' or 'torque', got {mode!r}")
     if method not in ("zoh", "tustin"):
         raise ValueError(f"method: expected 'zoh' or 'tustin', got {method!r}")
+    if not isinstance(controller, (StateFeedback, LinearController)):
+        raise ValueError(f"controller: expected StateFeedback or LinearController, got {type(controller).__name__}")
     x_eq = np.asarray(controller.x_eq, dtype=float).ravel()
-    u_eq = float(controller.u_eq)
     if x_eq.shape != (4,):
         raise ValueError(
             f"controller: the runtime measures 4 states [q1, q2, q1dot, q2dot]; this design has "
-            f"{x_eq.shape[0]} (export a 4-state design, e.g. robot_lqr(..., 'ideal'))")
-    if isinstance(controller, StateFeedback):
-        ctrl: dict[str, Any] = {"kind": "state_feedback",
-                                "K": [np.asarray(controller.K, float).ravel().tolist()],
-                                "dt": float(dt)}
-    elif isinstance(controller, LinearController):
-        A, B, C, D = (np.asarray(m, float) for m in
-                      (controller.A, controller.B, controller.C, controller.D))
-        Ad, Bd, Cd, Dd = discretize_controller(A, B, C, D, dt, method)
-        ctrl = {"kind": "linear", "A": A.tolist(), "B": B.tolist(), "C": C.tolist(),
-                "D": D.tolist(),
-                "discrete": {"method": method, "dt": float(dt), "Ad": Ad.tolist(),
-                             "Bd": Bd.tolist(), "Cd": Cd.tolist(), "Dd": Dd.tolist()}}
-    else:
-        raise ValueError(f"controller: expected StateFeedback or LinearController, got "
-                         f"{type(controller).__name__}")
+            f"{x_eq.shape[0]} (export a 4-state design)")
+    u_eq = float(controller.u_eq)
+    ctrl = {**to_dict(controller), "dt": float(dt)}
+    if isinstance(controller, LinearController):
+        Ad, Bd, Cd, Dd = discretize_controller(*(np.asarray(m, float) for m in
+                                                 (controller.A, controller.B, controller.C, controller.D)), dt, method)
+        ctrl["discrete"] = {"method": method, "dt": float(dt), "Ad": Ad.tolist(), "Bd": Bd.tolist(),
+                            "Cd": Cd.tolist(), "Dd": Dd.tolist()}
+        del ctrl["dt"]
     if mode == "pneumatic":
         if p.actuator is None:
             raise ValueError("mode 'pneumatic' needs p.actuator (a PneumaticActuator)")
         g = p.actuator.runtime_groups()
-        act: dict[str, Any] = {"mode": "pneumatic", "cylinder": g["cylinder"],
-                               "pneumatic": g["pneumatic"], "force_loop": g["force_loop"]}
+        act: dict[str, Any] = {"mode": "pneumatic", "cylinder": g["cylinder"], "pneumatic": g["pneumatic"],
+                               "force_loop": g["force_loop"]}
     else:
         act = {"mode": "torque"}
     lim = default_limits(p, x_eq, u_eq, dt, mode)
@@ -170,16 +156,12 @@ def export_artifact(
         if key not in lim:
             raise ValueError(f"limits.{key}: unknown limit (known: {', '.join(sorted(lim))})")
         lim[key] = float(value)
-    model = {k: float(v) for k, v in p.to_dict().items()}
-    if p.actuator is not None:
-        model["actuator"] = p.actuator.to_dict()
-    model.update(model_info or {})
+    model = {**dump(p), **(model_info or {})}
     doc = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
-        "jaxacrobot_version": _version(),
+        "jaxacrobot_version": __version__,
         "model": model,
-        "set_point": {"x_eq": x_eq.tolist(), "u_eq": u_eq},
         "controller": ctrl,
         "limits": lim,
         "velocity_filter": {"cutoff_hz": float(velocity_cutoff_hz)},
@@ -192,41 +174,27 @@ def export_artifact(
     return doc
 
 
-def export_from_config(cfg, *, dt: float = 1e-3, method: str = "zoh",
-                       limits: dict[str, float] | None = None) -> dict[str, Any]:
-    """The artifact of an ROA-style config (robot preset, 4-state controller).
+def export_from_spec(spec: RoaSpec, *, dt: float = 1e-3, method: str = "zoh",
+                     limits: dict[str, float] | None = None) -> dict[str, Any]:
+    """The artifact of an ROA experiment (the robot, a 4-state controller).
 
     ``plant.fidelity = "pneumatic"`` exports pneumatic mode (valve commands), anything else
     torque mode.
     """
-    from jaxacrobot.roa.experiment import build_controller
-
-    p = cfg.model.build()
-    controller = build_controller(cfg, p)
-    mode = "pneumatic" if cfg.plant.fidelity == "pneumatic" else "torque"
-    info = {"preset": cfg.model.preset, "name": cfg.name,
-            "setpoint_q1_deg": cfg.setpoint.q1_deg, "fidelity": cfg.plant.fidelity}
-    return export_artifact(p, controller, dt=dt, method=method, limits=limits, mode=mode,
+    controller = setup(spec).controller
+    mode = "pneumatic" if spec.plant.fidelity == "pneumatic" else "torque"
+    info = {"name": spec.name, "setpoint_q1_deg": spec.setpoint.q1_deg, "fidelity": spec.plant.fidelity}
+    return export_artifact(spec.model, controller, dt=dt, method=method, limits=limits, mode=mode,
                            model_info={k: v for k, v in info.items() if v is not None})
 
 
-def _params_from_document(model: dict, actuator: dict | None):
-    """AcrobotParams of a result document's ``model`` (and ``actuator``) group."""
-    from jaxacrobot.model.params import AcrobotParams
-    from jaxacrobot.model.pneumatic import PneumaticActuator
-    from jaxacrobot.model.robot import robot_actuator
-
-    if not isinstance(model, dict):
+def _model_of(doc: dict) -> AcrobotParams:
+    if not isinstance(doc.get("model"), dict):
         raise ValueError("model: the result has no model parameters")
-    fields = {k: v for k, v in model.items() if k != "preset"}
-    if actuator is not None:
-        act = PneumaticActuator(**actuator)
-    else:  # tune results carry the preset's actuator implicitly
-        act = robot_actuator() if model.get("preset") == "robot" else None
     try:
-        return AcrobotParams(**fields, actuator=act)
-    except TypeError as err:
-        raise ValueError(f"model: not AcrobotParams fields ({err})") from None
+        return load(AcrobotParams, doc["model"], "model")
+    except ConfigError as err:
+        raise ValueError(str(err)) from None
 
 
 def export_from_result(doc: dict, *, set_point_deg: float | None = None, reduced: bool = False,
@@ -245,42 +213,36 @@ def export_from_result(doc: dict, *, set_point_deg: float | None = None, reduced
         ValueError: an unknown document, a missing or out-of-range set point, or anything
             :func:`export_artifact` rejects (the message names it).
     """
-    from jaxacrobot.control.controllers import LinearController, StateFeedback
-    from jaxacrobot.model.equilibria import equilibrium
-
     if not isinstance(doc, dict):
         raise ValueError("source: expected a JSON object")
     if doc.get("format") == "jaxacrobot.hinf_controller":
-        p = _params_from_document(doc.get("model"), doc.get("actuator"))
+        if doc.get("version") != 2:
+            raise ValueError(f"source: a synth result of version {doc.get('version')!r}; this version reads 2 "
+                             "(run jaxacrobot synth again)")
+        p = _model_of(doc)
         listed = [sp["q1_deg"] for sp in doc.get("set_points", [])]
         if set_point_deg is None:
             if len(listed) != 1:
                 raise ValueError(f"--set-point: the synth result lists set points {listed} deg; choose one")
             set_point_deg = listed[0]
-        lo, hi = doc["uncertainty"]["q1_range_deg"]
+        lo, hi = doc["design"]["q1_range_deg"]
         if not lo <= set_point_deg <= hi:
             raise ValueError(f"--set-point: {set_point_deg:g} deg is outside the design range [{lo:g}, {hi:g}] deg")
-        K = doc["reduced"] if reduced else doc["controller"]
-        if K is None:
+        if reduced and doc.get("reduced") is None:
             raise ValueError("--reduced: the synth result has no reduced controller")
+        placed = from_dict(doc["reduced"]["controller"] if reduced else doc["controller"])
         x4, tau = equilibrium(p, math.radians(set_point_deg))
-        controller = LinearController(np.array(K["Ak"]), np.array(K["Bk"]), np.array(K["Ck"]), np.array(K["Dk"]),
-                                      x4, tau)
+        controller = LinearController(placed.A, placed.B, placed.C, placed.D, x4, tau)
         info = {"source": "synth", "name": doc.get("name", ""), "setpoint_q1_deg": set_point_deg,
-                "order": int(K["order"]), "gamma": doc.get("gamma")}
-    elif isinstance(doc.get("controller"), dict) and "model" in doc and "count_after" in doc:
+                "order": int(controller.state_size), "gamma": doc.get("gamma")}
+    elif doc.get("format") == TUNE_RESULT_FORMAT or "count_after" in doc:
+        if doc.get("version") != TUNE_RESULT_VERSION:
+            raise ValueError(f"source: a tune result of version {doc.get('version', 1)!r}; this version reads "
+                             f"{TUNE_RESULT_VERSION} (run jaxacrobot tune again)")
         if reduced:
             raise ValueError("--reduced: applies to synth results only")
-        p = _params_from_document(doc["model"], doc.get("actuator"))
-        c = doc["controller"]
-        x_eq, u_eq = np.array(c["x_eq"], dtype=float), float(c["u_eq"])
-        if c.get("kind") == "state_feedback":
-            controller = StateFeedback(np.array(c["K"], dtype=float), x_eq, u_eq)
-        elif c.get("kind") == "linear":
-            controller = LinearController(np.array(c["A"]), np.array(c["B"]), np.array(c["C"]), np.array(c["D"]),
-                                          x_eq, u_eq)
-        else:
-            raise ValueError(f"controller.kind: expected state_feedback or linear, got {c.get('kind')!r}")
+        p = _model_of(doc)
+        controller = from_dict(doc["controller"])
         info = {"source": "tune", "name": doc.get("name", "")}
     else:
         raise ValueError("source: not a jaxacrobot synth controller.json or tune result.json")

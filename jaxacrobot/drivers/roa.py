@@ -1,0 +1,242 @@
+"""One region-of-attraction experiment: ``jaxacrobot roa CONFIG --out DIR``.
+
+:class:`RoaSpec` is the whole experiment as domain objects (a TOML config maps onto it with
+:func:`jaxacrobot.spec.load`); :func:`run_roa` builds the plant and the controller, finds the
+closed loop's rest point and a certificate, sweeps the grid and returns the ``roa.json``
+document. Config schema (every table but ``[model]`` and ``[controller]`` is optional)::
+
+    name = "fig3_wheel_r0.625"        # optional label
+    [model]            # preset = "spong" | "wheeled" | "robot", then any AcrobotParams field;
+    preset = "wheeled" # the robot's actuator: [model.actuator.linkage|chambers|loop] tables
+    r = 0.625
+    [setpoint]         # link-1 set point (deg); the robot's balance point (model.equilibrium);
+    q1_deg = 45.0      # Spong's and the wheeled Acrobot balance upright (leave it out, or 90)
+    [plant]            # fidelity = "ideal" (4 states) | "lag" (5) | "pneumatic" (6, the robot)
+    fidelity = "lag"
+    mass_scale = 1.0   # model error: the simulated plant's m1, m2 are this times the model's
+    inertia_scale = 1.0  # (I1, I2 likewise); controllers are designed on the model
+    [controller]       # kind = "state_feedback" (K = [...]), "lqr" (Q = [diag] or [[rows]],
+    kind = "lqr"       # R = ...; 5 entries: the torque-lag design) or "hinf" (the robot; see
+    Q = [15.0, 15.0, 1.0, 1.0, 1.0]   # control.designs.Hinf: q1_range_deg, points, margin,
+    R = 0.1            # order, and a [controller.weights] table of cutoffs fc1, fc2, fh, fn ...)
+    [grid]             # [start, stop, step] in degrees, offsets from the set point, stop inclusive
+    q1_deg = [-180, 180, 10]
+    q2_deg = [-180, 180, 10]
+    [criteria]
+    horizon_s = 20.0
+    tolerance_deg = 5.0
+    limit_deg = 720.0
+    reference = "set_point"  # or "rest": measure against where the closed loop rests
+    [sim]
+    dt = 0.0005        # RK4 step (s)
+    devices = 0        # 0 = all devices
+    early_retirement = true   # false: every initial condition runs to the horizon
+"""
+
+import dataclasses
+import math
+import time
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from jaxacrobot.control.controllers import Controller, to_dict
+from jaxacrobot.control.designs import LQR, Design, Hinf, design_hinf, hinf_controller
+from jaxacrobot.model.equilibria import SetPoint
+from jaxacrobot.model.params import AcrobotParams
+from jaxacrobot.model.plant import Plant, PlantSpec, make_plant
+from jaxacrobot.model.presets import PRESETS
+from jaxacrobot.roa.certificate import certify
+from jaxacrobot.roa.grid import GridSpec, make_grid
+from jaxacrobot.roa.rest import rest_point
+from jaxacrobot.roa.response import push_response
+from jaxacrobot.roa.sweep import Criteria, SimOptions, compile_ahead, sweep
+from jaxacrobot.sim.integrate import whole_steps
+from jaxacrobot.spec import FieldError, dump
+
+__all__ = ["RoaSpec", "Setup", "setup", "run_roa", "response_document", "model_document", "design_document"]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class RoaSpec:
+    """A region-of-attraction experiment (see the module docstring for the TOML form).
+
+    Attributes:
+        model: the design model (:class:`~jaxacrobot.model.AcrobotParams`; config presets
+            ``spong``, ``wheeled``, ``robot``).
+        controller: the controller design (:class:`~jaxacrobot.control.designs.Gains`,
+            :class:`~jaxacrobot.control.designs.LQR` or :class:`~jaxacrobot.control.designs.Hinf`).
+        setpoint: the link-1 set point.
+        plant: the simulated plant (fidelity, model error).
+        grid: the initial conditions.
+        criteria: the paper's criteria.
+        sim: the integration.
+        name: a label for outputs.
+    """
+
+    model: AcrobotParams = dataclasses.field(metadata={"presets": PRESETS})
+    controller: Design
+    setpoint: SetPoint = SetPoint()
+    plant: PlantSpec = PlantSpec()
+    grid: GridSpec = GridSpec()
+    criteria: Criteria = Criteria()
+    sim: SimOptions = SimOptions()
+    name: str = ""
+
+    def __post_init__(self):
+        robot = self.model.actuator is not None
+        q1 = self.setpoint.q1_deg
+        if robot and q1 is None:
+            raise FieldError("", "setpoint.q1_deg", "required for the robot (e.g. 30, 45, 60)")
+        if not robot and q1 not in (None, 90.0):
+            raise FieldError("", "setpoint.q1_deg", "Spong's and the wheeled Acrobot balance upright only (90)")
+        if self.plant.fidelity != "ideal" and not robot:
+            raise FieldError("", "plant.fidelity", f"{self.plant.fidelity!r} needs the robot preset (its actuator)")
+        if isinstance(self.controller, Hinf) and not robot:
+            raise FieldError("", "controller.kind", "hinf needs the robot preset")
+        states = self.controller.states
+        if states == 5 and not robot:
+            key = "controller.Q" if isinstance(self.controller, LQR) else "controller.K"
+            raise FieldError("", key, "a 5-state design needs the torque-lag plant of the robot preset")
+        if states == 5 and self.plant.fidelity == "ideal":
+            key = "controller.Q" if isinstance(self.controller, LQR) else "controller.K"
+            raise FieldError("", key, "a 5-state design measures tau2, which the ideal-torque plant lacks "
+                             "(use the lag or pneumatic plant)")
+        try:
+            whole_steps(self.criteria.horizon_s, self.sim.dt, "sim.dt")
+        except ValueError as err:
+            raise FieldError("", "sim.dt", str(err).split(": ", 1)[1]) from None
+
+    @property
+    def q1(self) -> float | None:
+        """The set point (rad), None for upright: Spong's and the wheeled Acrobot (no actuator)
+        balance upright."""
+        return self.setpoint.q1 if self.model.actuator is not None else None
+
+
+class Setup(NamedTuple):
+    """What an experiment simulates: the plant, the controller and the plant's set point."""
+
+    plant: Plant
+    controller: Controller
+    x_eq: np.ndarray
+    synthesis: dict | None
+
+
+def setup(spec: RoaSpec, controller: Controller | None = None) -> Setup:
+    """The simulated plant, the controller designed on the model, and the set point.
+
+    Args:
+        spec: the experiment.
+        controller: a controller built elsewhere (e.g. a synthesis shared by many maps);
+            default ``spec.controller.build(...)``.
+    """
+    plant = spec.plant.build(spec.model)
+    x_eq, _ = make_plant(spec.model, spec.plant.fidelity).set_point(spec.q1)
+    synthesis = None
+    if controller is None:
+        if isinstance(spec.controller, Hinf):
+            design = design_hinf(spec.model, spec.controller)
+            controller = hinf_controller(design, spec.model, spec.setpoint.q1_deg)
+            synthesis = {"gamma": design.gamma, "gamma_opt": design.gamma_opt}
+        else:
+            controller = spec.controller.build(spec.model, spec.q1, spec.plant.fidelity)
+    return Setup(plant, controller, np.asarray(x_eq), synthesis)
+
+
+def model_document(p: AcrobotParams) -> dict:
+    """The model's fields as written in result files (the actuator as a nested table)."""
+    return dump(p)
+
+
+def design_document(design) -> dict:
+    """The design's config table (``kind`` first)."""
+    return dump(design)
+
+
+def run_roa(spec: RoaSpec, *, progress=None, controller: Controller | None = None,
+            synthesis: dict | None = None) -> dict:
+    """Run the experiment's sweep; returns the ``roa.json`` document.
+
+    Args:
+        spec: the experiment.
+        progress: optional callable ``progress(done, total)`` (host side).
+        controller: a controller built elsewhere (default: designed from ``spec.controller``).
+        synthesis: with ``controller``, what its synthesis reported (e.g. gamma), for the document.
+    """
+    t0 = time.perf_counter()
+    s = setup(spec, controller)
+    synthesis = s.synthesis if controller is None else synthesis
+    plant, ctrl, x_eq = s.plant, s.controller, s.x_eq
+    grid = make_grid(x_eq, spec.grid)
+    criteria = spec.criteria
+    devices = spec.sim.devices or None
+    # the sweep's program compiles in the background while the rest point and the
+    # certificate are computed (it depends on shapes, not on their values)
+    compile_ahead(plant, ctrl, grid.x0, dt=spec.sim.dt, criteria=criteria, devices=devices,
+                  progress=progress is not None)
+    rest = rest_point(plant, ctrl, x_eq)
+    # criteria.reference = "rest": measure against the closed loop's stable rest point; when
+    # there is none, against the set point (recorded as reference_used)
+    # (a neutral mode, the pneumatic plant's conserved air mass, counts as stable)
+    use_rest = criteria.reference == "rest" and rest["found"] and rest["max_real_eig"] < 1e-8
+    xi_ref = np.asarray(rest["xi"]) if use_rest else None
+    cert = None
+    if spec.sim.early_retirement:
+        cert = certify(plant, ctrl, x_eq, dt=spec.sim.dt, tolerance_deg=criteria.tolerance_deg, xi_eq=xi_ref)
+    res = sweep(plant, ctrl, grid.x0, dt=spec.sim.dt, criteria=criteria, certificate=cert, devices=devices,
+                progress=progress, q1_star=None if xi_ref is None else float(xi_ref[0]))
+    conv = res.converged.reshape(grid.shape)
+    return {
+        "name": spec.name,
+        "q1_offsets_deg": grid.q1_offsets_deg.tolist(),
+        "q2_offsets_deg": grid.q2_offsets_deg.tolist(),
+        "converged": conv.astype(int).tolist(),
+        "diverged": res.diverged.reshape(grid.shape).astype(int).tolist(),
+        "decided_s": np.round(res.decided_s.reshape(grid.shape), 6).tolist(),
+        "count": int(conv.sum()),
+        "total": int(conv.size),
+        "certified_early": int(res.certified.sum()),
+        "elapsed_s": round(time.perf_counter() - t0, 4),
+        "sweep_s": round(res.elapsed_s, 4),
+        "devices": res.devices,
+        "backend": jax.default_backend(),
+        "model": model_document(spec.model),
+        "plant": {**dump(spec.plant), "states": int(x_eq.shape[0]), "x_eq": np.asarray(x_eq).tolist()},
+        "design": design_document(spec.controller),
+        "controller": to_dict(ctrl),
+        "synthesis": synthesis,
+        "criteria": {**dump(criteria), "reference_used": "rest" if use_rest else "set_point"},
+        "sim": {**dump(spec.sim), "integrator": "rk4", "dtype": "float64"},
+        "certificate": None if cert is None else {"level": cert.level, "samples": cert.samples},
+        "set_point_deg": [math.degrees(x_eq[0]), math.degrees(x_eq[1])],
+        "closed_loop_equilibrium": {k: v for k, v in rest.items() if k != "xi"},
+    }
+
+
+def response_document(spec: RoaSpec, *, push_q1dot: float = 0.5, duration_s: float = 5.0,
+                      controller: Controller | None = None) -> dict:
+    """The experiment's closed loop after a push (Fig. 9-style), as ``response.json``.
+
+    Returns:
+        ``t`` (s), ``q1_deg``, ``q2_deg``, ``tau2_Nm`` (the torque acting at joint 2),
+        ``tau_cmd_Nm`` (the controller's command), and what was run.
+    """
+    s = setup(spec, controller)
+    r = push_response(s.plant, s.controller, s.x_eq, push_q1dot=push_q1dot, duration_s=duration_s, dt=spec.sim.dt)
+    return {
+        "name": spec.name,
+        "push_q1dot_rad_s": push_q1dot,
+        "dt": spec.sim.dt,
+        "t": r.t.tolist(),
+        "q1_deg": np.degrees(r.x[:, 0]).tolist(),
+        "q2_deg": np.degrees(r.x[:, 1]).tolist(),
+        "tau2_Nm": r.tau2.tolist(),
+        "tau_cmd_Nm": r.tau_cmd.tolist(),
+        "set_point_deg": [math.degrees(s.x_eq[0]), math.degrees(s.x_eq[1])],
+        "fidelity": spec.plant.fidelity,
+        "design": design_document(spec.controller),
+        "controller": to_dict(s.controller),
+        "stays_up": r.stays_up,
+    }

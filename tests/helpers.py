@@ -1,0 +1,46 @@
+"""Helpers shared by the test modules (not tests themselves)."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+
+from jaxacrobot.model import pneumatic as pn
+
+_PARTS = {"linkage": pn.Linkage, "chambers": pn.Chambers, "loop": pn.ForceLoop}
+
+
+def with_actuator(act: pn.PneumaticActuator | None = None, **fields) -> pn.PneumaticActuator:
+    """``act`` (default: the example actuator) with fields of any of its parts replaced by name."""
+    act = pn.PneumaticActuator() if act is None else act
+    changes = {part: {} for part in _PARTS}
+    for name, value in fields.items():
+        part = next((p for p, cls in _PARTS.items() if name in {f.name for f in dataclasses.fields(cls)}), None)
+        if part is None:
+            raise TypeError(f"no actuator field {name!r}")
+        changes[part][name] = value
+    return dataclasses.replace(act, **{p: dataclasses.replace(getattr(act, p), **c)
+                                       for p, c in changes.items() if c})
+
+
+def central_differences(f, theta, T, lam, h):
+    """d loss / d theta[i] by central differences of an evaluation ``f(theta, T, lam)``, per entry."""
+    out = []
+    for i in range(len(theta)):
+        up = tuple(t + h if j == i else t for j, t in enumerate(theta))
+        dn = tuple(t - h if j == i else t for j, t in enumerate(theta))
+        out.append((float(f(up, T, lam).loss) - float(f(dn, T, lam).loss)) / (2 * h))
+    return out
+
+
+#: what jaxacrobot 0.1.0 computed for the shipped configs (tests/test_regression.py)
+REGRESSION = json.loads((Path(__file__).parent / "data" / "regression.json").read_text())
+
+
+def sha(bits) -> str:
+    """A 16-hex-digit digest of a boolean map (row-major bits)."""
+    return hashlib.sha256(np.packbits(np.asarray(bits, bool).ravel()).tobytes()).hexdigest()[:16]
