@@ -43,13 +43,18 @@ class Reason(enum.StrEnum):
     Q1_LIMIT = "q1_limit"  # q1 outside [limits.q1_min, limits.q1_max]
     Q2_LIMIT = "q2_limit"  # q2 outside [limits.q2_min, limits.q2_max]
     PRESSURE_RANGE = "pressure_out_of_range"  # p1 or p2 outside [limits.p_min, limits.p_max]
-    NONFINITE_COMMAND = "nonfinite_command"  # controller output NaN (diverged state)
+    # NaN or +-inf in the controller's next state or torque (before saturation), or in the
+    # valve command (before saturation): a diverged or overflowing controller / force law
+    NONFINITE_COMMAND = "nonfinite_command"
     OVERRUN = "overrun"  # step wall time > limits.max_step_s
     EXCEPTION = "exception"  # step raised (malformed frame object, bug); see last_exception
     WATCHDOG = "watchdog"  # no valid sensor frame within the configured time
     HARDWARE = "hardware_fault"  # the hardware interface reported a fault
     SHUTDOWN = "shutdown"  # the loop runner stopped (end of run, SIGINT, SIGTERM)
     EXTERNAL = "external"  # tripped by the caller (BalanceRuntime.trip)
+    # NaN or +-inf in another intermediate of a step: a rate estimate, the measured or desired
+    # piston force, or the step clock's reading
+    NONFINITE_INTERNAL = "nonfinite_internal"
 
 
 #: Wire codes: ``REASON_CODES[code]`` is the reason, ``REASON_CODES.index(reason)`` its code.

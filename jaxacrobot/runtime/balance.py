@@ -14,17 +14,27 @@ matrix-vector product):
 4. Torque saturation to ``[-torque_max, torque_max]``. Optional anti-windup of the dynamic
    controller (off by default, so that the runtime is the exported design exactly):
    ``xk <- xk + L (torque_sat - torque)`` (observer-form back-calculation,
-   :mod:`~jaxacrobot.runtime.antiwindup`).
+   :mod:`~jaxacrobot.runtime.antiwindup`). A NaN or infinite torque, next controller state or
+   rate estimate trips the safe state (it is not saturated into a normal command).
 5. Pneumatic mode: desired piston force ``F_d = torque / J(q2)`` and the feedback-linearizing
    force law (paper eq. 11, corrected),
    ``u = kg(x) [ -(kp/k1) (F - F_d) + kv (k/k1) (P1 V1dot A1 / V1 - P2 V2dot A2 / V2) ]``,
    ``kg = V1 V2 / (A1 V2 + A2 V1)``, ``k1 = k R_gas T c1``, saturated to ``[-valve_max,
-   valve_max]``. Torque mode: valve 0.
-6. Overrun check: a step whose wall time exceeds ``max_step_s`` returns the safe command.
+   valve_max]``; a NaN or infinite ``u`` (it carries any non-finite rate estimate or piston
+   force into it) trips the safe state. Torque mode: valve 0.
+6. Overrun check: a step whose wall time exceeds ``max_step_s`` (or a non-finite clock
+   reading) returns the safe command.
 
 The safe state (valve ``valve_safe``, torque 0, ``Command.safe`` True) is latched until
-:meth:`BalanceRuntime.reset`. ``step`` never raises and never returns a non-finite or
-out-of-limits command.
+:meth:`BalanceRuntime.reset`; every failure, an exception included, enters it in the step
+where it happens. ``step`` never returns a non-finite or out-of-limits command and never raises
+an ``Exception`` (a ``KeyboardInterrupt`` or ``SystemExit`` inside it latches the safe state,
+``Reason.SHUTDOWN``, then propagates).
+
+Cost of the non-finite checks on the normal path: none for the saturations (the infinity tests
+sit inside the saturating branches, the NaN tests were there before) and, for the dynamic
+controller, one dot product of its two ``[xk; y]`` buffers with zeros (NaN iff any entry is NaN
+or infinite, IEEE ``inf * 0``), i.e. of the rate estimates, the next state and ``du``.
 """
 
 from __future__ import annotations
@@ -42,7 +52,9 @@ from .artifact import Artifact, LinearController, load_artifact
 _new = tuple.__new__  # builds a NamedTuple without the Python-level __new__ (hot path)
 _OK = Reason.OK
 _INF = math.inf
+_NINF = -math.inf
 _NAN = math.nan
+_isfinite = math.isfinite
 
 
 class BalanceRuntime:
@@ -71,7 +83,8 @@ class BalanceRuntime:
         "_tmax", "_vmax", "_valve_safe",
         # set point, controller
         "_xe0", "_xe1", "_xe2", "_xe3", "_u_eq", "_k0", "_k1", "_k2", "_k3",
-        "_n", "_M", "_Mdot", "_za", "_zb", "_outa", "_outb", "_xa", "_xb", "_aw", "_awtmp",
+        "_n", "_M", "_Mdot", "_zz", "_zzdot", "_zero", "_za", "_zb", "_outa", "_outb", "_xa",
+        "_xb", "_aw", "_awtmp",
         "_c0",
         # velocity filter
         "_w",
@@ -114,8 +127,12 @@ class BalanceRuntime:
             # the bound method skips np.dot's keyword and dispatch overhead (~0.6 us per call)
             self._Mdot = self._M.dot
             # Two [xk; y] buffers used in turn; the product writes into the other's first n+1.
-            self._za = np.zeros(n + 4)
-            self._zb = np.zeros(n + 4)
+            # Both are halves of one array so that one dot product with zeros checks them all.
+            self._zz = np.zeros(2 * (n + 4))
+            self._zzdot = self._zz.dot
+            self._zero = np.zeros(2 * (n + 4))
+            self._za = self._zz[: n + 4]
+            self._zb = self._zz[n + 4:]
             self._outa = self._za[: n + 1]
             self._outb = self._zb[: n + 1]
             self._xa = self._za[:n]
@@ -141,6 +158,7 @@ class BalanceRuntime:
                                  "state feedback has no controller state")
             self._n = 0
             self._M = self._Mdot = self._za = self._zb = self._outa = self._outb = None
+            self._zz = self._zzdot = self._zero = None
             self._xa = self._xb = self._aw = self._awtmp = None
             self._k0, self._k1, self._k2, self._k3 = (float(v) for v in c.K)
             # torque = u_eq - K (x - x_eq) = c0 - K x: the set point folded into one constant
@@ -196,8 +214,7 @@ class BalanceRuntime:
         self._force = self._fd = _NAN
         self.last_exception = None
         if self._linear:
-            self._za.fill(0.0)
-            self._zb.fill(0.0)
+            self._zz.fill(0.0)
 
     def trip(self, reason: Reason = Reason.EXTERNAL) -> Command:
         """Latches the safe state (if not already latched) and returns the safe command.
@@ -271,12 +288,21 @@ class BalanceRuntime:
             return Reason.PRESSURE_RANGE
         return Reason.EXCEPTION  # unreachable: the fast check and this one disagree
 
-    def _back_calculate(self, excess: float) -> None:
+    def _back_calculate(self, excess: float) -> bool:
         """Anti-windup: ``xk' += L (torque_sat - torque)`` on the freshly computed next state
-        (only while saturated; no allocation)."""
+        (only while saturated; no allocation). False when that made the state non-finite."""
         tmp = self._awtmp
         np.multiply(self._aw, excess, out=tmp)
         np.add(self._xb, tmp, out=self._xb)
+        return _isfinite(self._zzdot(self._zero))
+
+    def _nonfinite(self, v1: float, v2: float, force: float = 0.0, fd: float = 0.0) -> Command:
+        """Trips on a NaN/inf intermediate, naming the first one in the order of computation:
+        rate estimates, then the controller (state, torque), then the piston forces, then the
+        valve command (slow path, taken once per fault)."""
+        if not (_isfinite(v1) and _isfinite(v2) and _isfinite(force) and _isfinite(fd)):
+            return self._trip(Reason.NONFINITE_INTERNAL)
+        return self._trip(Reason.NONFINITE_COMMAND)
 
     def step(self, frame: SensorFrame) -> Command:
         """Computes the command for one sensor frame.
@@ -288,10 +314,10 @@ class BalanceRuntime:
             The command: bounded, finite; the safe command when a check fails now or a fault
             was latched earlier.
         """
-        start = self._clock()
         if self._fault is not None:
             return self._safe_cmd
         try:
+            start = self._clock()
             t, q1, q2, p1, p2 = frame
             tp = self._t_prev
             if tp is None:
@@ -331,22 +357,29 @@ class BalanceRuntime:
                 z[n + 2] = v1 - self._xe2
                 z[n + 3] = v2 - self._xe3
                 self._Mdot(z, self._outb)  # [xk'; du] = [[Ad, Bd], [Cd, Dd]] [xk; y]
+                # NaN iff a rate estimate (in y), the next state or du is NaN or infinite
+                if not _isfinite(self._zzdot(self._zero)):
+                    return self._nonfinite(v1, v2)
                 torque = self._u_eq + self._zb.item(n)
             else:
                 torque = self._c0 - (self._k0 * q1 + self._k1 * q2 + self._k2 * v1
                                      + self._k3 * v2)
 
+            # saturation; a NaN or infinite torque (diverged or overflowing controller, or a
+            # non-finite rate estimate: 0 * inf is NaN) trips instead of being clipped
             tmax = self._tmax
             if torque > tmax:
-                if self._aw is not None:
-                    self._back_calculate(tmax - torque)
+                if torque == _INF or (self._aw is not None
+                                      and not self._back_calculate(tmax - torque)):
+                    return self._nonfinite(v1, v2)
                 torque = tmax
             elif torque < -tmax:
-                if self._aw is not None:
-                    self._back_calculate(-tmax - torque)
+                if torque == _NINF or (self._aw is not None
+                                       and not self._back_calculate(-tmax - torque)):
+                    return self._nonfinite(v1, v2)
                 torque = -tmax
-            elif torque != torque:  # NaN: the controller state diverged
-                return self._trip(Reason.NONFINITE_COMMAND)
+            elif torque != torque:
+                return self._nonfinite(v1, v2)
 
             if self._pneumatic:
                 s = q2 + self._s_off
@@ -363,13 +396,19 @@ class BalanceRuntime:
                 ff = xdot * (p1 * self._A1sq / V1 + p2 * self._A2sq / V2)
                 kg = V1 * V2 / (A1 * V2 + A2 * V1)  # nonlinear loop gain (m)
                 u = kg * (self._kvk_k1 * ff - self._kp_k1 * (force - fd))
+                # a NaN/inf in v2, force or fd makes u NaN or infinite (also through a zero
+                # gain: 0 * inf is NaN), as does an overflow of u itself: trip, don't clip
                 vmax = self._vmax
                 if u > vmax:
+                    if u == _INF:
+                        return self._nonfinite(v1, v2, force, fd)
                     u = vmax
                 elif u < -vmax:
+                    if u == _NINF:
+                        return self._nonfinite(v1, v2, force, fd)
                     u = -vmax
                 elif u != u:
-                    return self._trip(Reason.NONFINITE_COMMAND)
+                    return self._nonfinite(v1, v2, force, fd)
                 self._force = force
                 self._fd = fd
             else:
@@ -384,9 +423,15 @@ class BalanceRuntime:
                 self._za, self._zb = self._zb, self._za
                 self._outa, self._outb = self._outb, self._outa
                 self._xa, self._xb = self._xb, self._xa
-            if self._clock() - start > self._max_step:
-                return self._trip(Reason.OVERRUN)
+            elapsed = self._clock() - start
+            if not _NINF < elapsed <= self._max_step:
+                return self._trip(Reason.OVERRUN if _isfinite(elapsed)
+                                  else Reason.NONFINITE_INTERNAL)
             return _new(Command, (u, torque, False, _OK))
-        except Exception as e:  # a malformed frame object or a bug: fail safe, keep the cause
+        except Exception as e:  # a malformed frame, a raising clock, a bug: fail safe, keep it
             self.last_exception = e
             return self._trip(Reason.EXCEPTION)
+        except BaseException as e:  # KeyboardInterrupt, SystemExit: safe first, then stop
+            self.last_exception = e
+            self._trip(Reason.SHUTDOWN)
+            raise
