@@ -7,13 +7,41 @@ with a Cody-Waite reduction modulo pi/2 and two near-minimax polynomials on
 vectorizes. On 10^6 float64 angles, one core of the 2-core development machine:
 11.4 ns per element for the pair against 52 ns for ``jnp.sin`` plus ``jnp.cos``.
 
-Accuracy (float64, tests/test_trig.py against long-double libm): within 2.5 ulp for
-``|x| <= 1e5`` rad (the reduction's three-part pi/2 is exact for quadrant indices
-below 2**20, i.e. ``|x| < 1.6e6``); beyond that the error grows with ``|x|``
-(graceful, bounded results; a physical angle of 1e6 rad has no meaning here).
-Non-finite inputs give NaN. The derivative is exact: a ``custom_jvp`` returns
-``(cos, -sin)`` from the same function, so ``grad``, ``jacfwd`` and higher orders
-see the same values. Other dtypes (float32) fall back to ``jnp.sin``/``jnp.cos``.
+Accuracy domain: ``|x| <= 1.6e6`` rad (:data:`ACCURATE_BELOW`). The reduction's
+three-part pi/2 has 33-bit leading parts, so ``k * part`` is exact for quadrant
+indices ``|k| < 2**20``, i.e. ``|x| < 2**20 pi/2 = 1.647e6``, whether or not the
+compiler fuses the multiply-adds. Inside it both results are within 2.5 ulp of the
+exact values (tests/test_trig.py, against long-double libm, up to 1.6e6).
+
+Outside it, every finite input (tested to the largest float64) still gives finite
+results with ``|sin|, |cos| <= 1`` and ``sin**2 + cos**2 = 1`` to 1e-12, but the
+error grows with ``|x|``. How fast depends on FMA contraction of the reduction
+(below): measured on an x86-64 CPU with FMA, within 2e-16 absolute up to 1e14 and
+2e-14 at 1e15; evaluated without FMA (the same formulas in numpy), 1e-9 at 1e7 and
+6e-5 at 1e12. From about 1e15 on the quadrant index itself rounds off and the
+results are not meaningful; where the reduced angle leaves ``[-1, 1]`` (there the
+polynomials could overflow: sin(1e20) was -3.7e27, sin(1e100) inf) the result is
+``(+-0, 1)``. That guard (a compare, a multiply, an add and two selects at the end,
+off the polynomials' dependency chain) changes no result where the reduced angle is
+in ``[-1, 1]``, so nothing inside the domain (nor up to ~1e15); nor, where checked
+(the model's dynamics, RK4 rollouts and the paper ROA maps), any bit of a jitted
+caller's results. NaN and +-inf give NaN.
+(A physical angle of 1e6 rad has no meaning here.)
+
+Same bits in every mode: XLA's CPU backend contracts a multiply feeding an add into
+one fused multiply-add (FMA) inside a compiled kernel, which an op-by-op evaluation
+(eager, or under ``jax.disable_jit()``) cannot do; evaluated op by op the
+polynomials would differ from the jitted ones in the last bit for a few percent of
+angles. Outside a jit the function is therefore always evaluated as one compiled
+computation (eagerly, under an eager ``vmap`` or ``grad``, and also under
+``jax.disable_jit()``); inside a jit its equations are inlined into the caller's
+program as before. ``jax.jit(sincos)(x)``, ``sincos(x)``, ``jax.vmap(sincos)(x)``
+and ``sincos(x)`` under ``jax.disable_jit()`` agree bit for bit for every float64
+input (tested from subnormals to the largest float64).
+
+The derivative is exact: a ``custom_jvp`` returns ``(cos, -sin)`` from the same
+function, so ``grad``, ``jacfwd`` and higher orders see the same values. Other
+dtypes (float32) fall back to ``jnp.sin``/``jnp.cos``.
 """
 
 from __future__ import annotations
@@ -25,7 +53,11 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-__all__ = ["sincos"]
+__all__ = ["ACCURATE_BELOW", "sincos"]
+
+#: Upper end of the accuracy domain (rad): within 2.5 ulp for ``|x| <= ACCURATE_BELOW``
+#: (the reduction is exact below ``2**20 * pi / 2 = 1.647e6``).
+ACCURATE_BELOW = 1.6e6
 
 
 def _split(v: Fraction, bits: int = 33) -> float:
@@ -57,12 +89,7 @@ def _horner(coefs, z):
     return acc
 
 
-@jax.custom_jvp
-def sincos(x):
-    """``(sin x, cos x)`` elementwise (x in rad)."""
-    x = jnp.asarray(x)
-    if x.dtype != jnp.float64:
-        return jnp.sin(x), jnp.cos(x)
+def _sincos_f64(x):
     # lax primitives throughout: this is traced at every evaluation of the model
     k = lax.round(x * _TWO_OVER_PI, lax.RoundingMethod.TO_NEAREST_EVEN)
     r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
@@ -72,11 +99,39 @@ def sincos(x):
     # quadrant k mod 4 in floating point (exact for |k| < 2**53); a non-finite x
     # gives NaN for r, so for s, c and whichever branch is taken
     q = k - 4.0 * lax.floor(k * 0.25)
-    q0, q1, q2 = lax.eq(q, 0.0 * q), lax.eq(q, 1.0 + 0.0 * q), lax.eq(q, 2.0 + 0.0 * q)
+    q0, q1, q2 = (lax.eq(q, lax.full_like(q, v)) for v in (0.0, 1.0, 2.0))
     ns, nc = lax.neg(s), lax.neg(c)
     sin = lax.select(q0, s, lax.select(q1, c, lax.select(q2, ns, nc)))
     cos = lax.select(q0, c, lax.select(q1, ns, lax.select(q2, nc, s)))
+    # |r| <= pi/4 (plus rounding) wherever the reduction works; |r| > 1 only where it has
+    # failed (|x| beyond ~1e15), and there the polynomials can overflow: return
+    # (+-0, 1) = sincos(0) instead. A NaN r (x NaN or +-inf) compares false and stays NaN.
+    # Selecting the results (not r) keeps the test off the polynomials' dependency chain;
+    # the replacement is computed (0 * r, r finite there), not a constant, because LLVM
+    # would push a caller's multiply into a select with a constant arm and so change
+    # which multiply-adds of the caller's program it contracts into FMAs.
+    bad = r2 > 1.0
+    zero = r * 0.0
+    sin = lax.select(bad, zero, sin)
+    cos = lax.select(bad, zero + 1.0, cos)
     return sin, cos
+
+
+# Staged into a caller's jit, inline=True puts the equations themselves into the caller's
+# program (as a plain call would); evaluated on concrete values, also under an eager vmap,
+# it is one compiled computation, so that XLA contracts the same multiply-adds into FMAs as
+# in a jitted caller (op by op it cannot).
+_sincos_f64_xla = jax.jit(_sincos_f64, inline=True)
+
+
+@jax.custom_jvp
+def sincos(x):
+    """``(sin x, cos x)`` elementwise (x in rad)."""
+    x = jnp.asarray(x)
+    if x.dtype != jnp.float64:
+        return jnp.sin(x), jnp.cos(x)
+    with jax.disable_jit(False):  # compiled under jax.disable_jit() too: the same bits
+        return _sincos_f64_xla(x)
 
 
 @sincos.defjvp
