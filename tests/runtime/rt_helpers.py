@@ -51,13 +51,10 @@ def runtime_for(doc: dict, clock=None) -> BalanceRuntime:
     return BalanceRuntime(art, clock=FakeClock() if clock is None else clock)
 
 
-def unstable_doc() -> dict:
-    """A 2-state controller whose state overflows within ~40 steps (tests NaN handling)."""
-    doc = make_doc("lqr", "pneumatic")
-    A = 2e4 * np.eye(2)
-    B = np.array([[1.0, 0, 0, 0], [2.0, 0, 0, 0]])
-    C = np.array([[1.0, -1.0]])
-    D = np.zeros((1, 4))
+def linear_doc(A, B, C, D, actuator="pneumatic", **limits) -> dict:
+    """An example document with the continuous controller (A, B, C, D), discretized by ZOH."""
+    doc = make_doc("lqr", actuator)
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (A, B, C, D))
     dt = doc["controller"]["dt"]
     Ad, Bd, Cd, Dd = discretize(A, B, C, D, dt, "zoh")
     doc["controller"] = {
@@ -66,7 +63,13 @@ def unstable_doc() -> dict:
         "discrete": {"method": "zoh", "dt": dt, "Ad": Ad.tolist(), "Bd": Bd.tolist(),
                      "Cd": Cd.tolist(), "Dd": Dd.tolist()},
     }
+    doc["limits"].update(limits)
     return doc
+
+
+def unstable_doc() -> dict:
+    """A 2-state controller whose state overflows within ~40 steps (tests NaN handling)."""
+    return linear_doc(2e4 * np.eye(2), [[1.0, 0, 0, 0], [2.0, 0, 0, 0]], [[1.0, -1.0]], np.zeros((1, 4)))
 
 
 def eq_frame(doc: dict, t: float = 0.0, dq1: float = 0.0, dq2: float = 0.0):
