@@ -1,6 +1,7 @@
 """The hardware robot in experiment configs: ROA maps per fidelity, push responses, info."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -39,8 +40,10 @@ def test_robot_roa_and_response_per_fidelity(tmp_path, fidelity, states):
     out = tmp_path / "roa"
     assert main(["roa", str(cfg), "--out", str(out)]) == 0
     doc = json.loads((out / "roa.json").read_text())
-    assert doc["plant"] == {"fidelity": fidelity, "states": {"ideal": 4, "lag": 5, "pneumatic": 6}[fidelity],
-                            "mass_scale": 1.0, "inertia_scale": 1.0}
+    n_plant = {"ideal": 4, "lag": 5, "pneumatic": 6}[fidelity]
+    x_eq = doc["plant"].pop("x_eq")  # the simulated plant's set point, every plant state
+    assert len(x_eq) == n_plant and math.isclose(x_eq[0], math.radians(45.0), rel_tol=1e-15)
+    assert doc["plant"] == {"fidelity": fidelity, "states": n_plant, "mass_scale": 1.0, "inertia_scale": 1.0}
     assert doc["design"]["kind"] == "lqr" and len(doc["design"]["Q"]) == states and doc["design"]["R"] == 0.1
     conv = np.array(doc["converged"])
     assert conv.shape == (5, 5) and conv[2, 2] == 1  # the set point itself balances

@@ -385,7 +385,7 @@ def _psd(M) -> Array:
 def _spectral_radius_xy(X, Y) -> Array:
     """rho(X Y) for symmetric PSD X, Y: lambda_max(Y^1/2 X Y^1/2) (eigh only)."""
     ev, V = jnp.linalg.eigh(Y)
-    Yh = (V * jnp.sqrt(jnp.maximum(ev, 0.0))) @ V.T
+    Yh = (V * jnp.sqrt(jnp.maximum(ev, 0.0))[None, :]) @ V.T
     return jnp.max(jnp.linalg.eigvalsh(Yh @ X @ Yh))
 
 

@@ -60,7 +60,7 @@ class ReductionResult(NamedTuple):
 def _sqrt_psd(M):
     """Factor ``L`` with ``M = L L^T`` for symmetric PSD ``M`` (eigh; tiny negative eigenvalues clipped)."""
     ev, V = jnp.linalg.eigh(0.5 * (M + M.T))
-    return V * jnp.sqrt(jnp.maximum(ev, 0.0))
+    return V * jnp.sqrt(jnp.maximum(ev, 0.0))[None, :]
 
 
 def hankel_singular_values(sys) -> Array:
@@ -95,7 +95,7 @@ def balanced_truncation(sys, order: int):
     r = order
     sr = s[:r]
     inv_sqrt = 1.0 / jnp.sqrt(sr)
-    Tr = (Lc @ Vt[:r].T) * inv_sqrt  # (n, r)
+    Tr = (Lc @ Vt[:r].T) * inv_sqrt[None, :]  # (n, r)
     Tl = (U[:, :r].T @ Lo.T) * inv_sqrt[:, None]  # (r, n), Tl Tr = I_r
     red = (Tl @ A @ Tr, Tl @ B, C @ Tr, D)
     return red, s, 2.0 * jnp.sum(s[r:])

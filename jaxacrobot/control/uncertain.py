@@ -226,14 +226,14 @@ def _coverage(model, A, B, tol):
     AB = jnp.concatenate([jnp.asarray(A), jnp.asarray(B)], axis=-1)  # (N, 4, 5)
     mid = jnp.concatenate([model.A_mid, model.B_mid], axis=-1)
     half = jnp.concatenate([model.A_half, model.B_half], axis=-1)
-    dev = (AB - mid)[:, _UNCERTAIN_ROWS]  # (N, 2, 5)
+    dev = (AB - mid[None])[:, _UNCERTAIN_ROWS]  # (N, 2, 5)
     N = half[_UNCERTAIN_ROWS]  # (2, 5)
     slack = tol * jnp.maximum(1.0, jnp.abs(mid[_UNCERTAIN_ROWS]))
     nonzero = jnp.abs(N) > slack
-    delta = jnp.where(nonzero, dev / jnp.where(nonzero, N, 1.0), jnp.nan)
-    inside = jnp.abs(dev) <= jnp.abs(N) + slack
+    delta = jnp.where(nonzero[None], dev / jnp.where(nonzero, N, 1.0)[None], jnp.nan)
+    inside = jnp.abs(dev) <= (jnp.abs(N) + slack)[None]
     # the certain rows must match exactly (up to tol)
-    fixed_ok = jnp.all(jnp.abs((AB - mid)[:, :2]) <= tol * jnp.maximum(1.0, jnp.abs(mid[:2])), axis=(1, 2))
+    fixed_ok = jnp.all(jnp.abs((AB - mid[None])[:, :2]) <= (tol * jnp.maximum(1.0, jnp.abs(mid[:2])))[None], axis=(1, 2))
     covered = jnp.all(inside, axis=(1, 2)) & fixed_ok
     finite = jnp.isfinite(delta)
     spread = jnp.max(jnp.where(finite, delta, -jnp.inf), axis=(1, 2)) - jnp.min(
@@ -241,8 +241,8 @@ def _coverage(model, A, B, tol):
     )
     # Row-wise least squares: delta_i = <M_i, N_i> / <N_i, N_i> (rows with N_i = 0 get 0).
     nn = jnp.sum(N * N, axis=1)
-    ch = jnp.sum(dev * N, axis=2) / jnp.where(nn > 0, nn, 1.0)  # (N, 2)
-    res = jnp.linalg.norm(dev - ch[:, :, None] * N, axis=(1, 2)) / jnp.linalg.norm(N)
+    ch = jnp.sum(dev * N[None], axis=2) / jnp.where(nn > 0, nn, 1.0)  # (N, 2)
+    res = jnp.linalg.norm(dev - ch[:, :, None] * N[None], axis=(1, 2)) / jnp.linalg.norm(N)
     return Coverage(
         delta=delta, covered=covered, spread=spread, channel_delta=ch, channel_residual=res
     )

@@ -68,7 +68,7 @@ from jaxacrobot.control.weights import Weights
 from jaxacrobot.drivers import figures
 from jaxacrobot.drivers.output import Progress, json_bytes, write_outputs
 from jaxacrobot.drivers.roa import model_document
-from jaxacrobot.model.equilibria import SetPoint
+from jaxacrobot.model.equilibria import SetPoint, equilibrium
 from jaxacrobot.model.params import AcrobotParams
 from jaxacrobot.model.plant import PlantSpec, make_plant
 from jaxacrobot.model.presets import PRESETS
@@ -296,8 +296,11 @@ class _Designs:
         if isinstance(c.controller, Hinf):
             w = c.controller.weights
             ctrl, ok, info = self._hinf_builder(c)(jnp.log(jnp.asarray([float(getattr(w, n)) for n in self._CUTOFFS])))
-            ctrl = LinearController(*(np.asarray(m) for m in (ctrl.A, ctrl.B, ctrl.C, ctrl.D)), np.asarray(ctrl.x_eq),
-                                    float(ctrl.u_eq))
+            # the set point evaluated as every other driver evaluates it (the grid's centre
+            # included); inside the compiled builder it can differ in the last bit
+            x4, tau = equilibrium(c.model, self.problem.q1)
+            ctrl = LinearController(*(np.asarray(m) for m in (ctrl.A, ctrl.B, ctrl.C, ctrl.D)), np.asarray(x4),
+                                    float(tau))
             return {"model": c.model, "controller": ctrl, "ok": bool(ok),
                     "synthesis": {"gamma": float(info["gamma"]), "gamma_opt": float(info["gamma_opt"]),
                                   "bisection": "hinfsyn defaults (gamma in 1e-6..1e6, rtol 1e-7)"}}
@@ -496,7 +499,6 @@ def run_tune(spec: TuneSpec, out_dir, *, resume: bool = True, progress: bool | N
 
     # 1. the gradient run
     bar = bar_of("gradient")
-    t0 = time.perf_counter()
     res = optimize(problem, spec.optimizer, workdir=work, key=key,
                    exact=exact_theta if spec.optimizer.exact_every else None,
                    progress=lambda k, n, row: bar(k, n, f"hard {row['hard_count']}/{total} |K| {row['gain_norm']:.1f}"),
@@ -504,8 +506,9 @@ def run_tune(spec: TuneSpec, out_dir, *, resume: bool = True, progress: bool | N
     bar.close()
     if not res.finished:
         return None
-    tuning_s = time.perf_counter() - t0
     rows = res.rows
+    # the rows carry each iteration's time, so a resumed run reports the whole gradient run
+    tuning_s = sum(float(r.get("elapsed_s", 0.0)) for r in rows)
     tuned_idx = res.best if res.best is not None else len(rows) - 1
 
     # 2. random search with the same number of simulations
