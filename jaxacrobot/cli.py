@@ -34,17 +34,17 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
-def _setup_jax(sweep_options: bool = True) -> None:
+def _setup_jax(sweep_options: bool = True, host_devices: bool = True) -> None:
     # Entry points own global configuration: analysis runs in float64, and on CPU every
     # core is a JAX device so sweeps shard over all of them. The CPU compiler options of
     # jaxacrobot.xla (multi-output fusion, small loops as one function) make the sweep's
-    # step faster; they must be set before JAX starts. The emulator runs no sweep, and its
-    # one-state valve-driven stepper is a program XLA's CPU multi-output fusion takes many
-    # minutes and gigabytes to compile, so `emulate` starts without them.
+    # step faster; they must be set before JAX starts. Two programs take XLA many minutes
+    # and gigabytes to compile under them: the emulator's one-state valve-driven stepper
+    # and the tuning gradient, so `emulate` and `tune` start without them (xla.py).
     from jaxacrobot import xla
 
-    if "jax" not in sys.modules and sweep_options:
-        xla.configure(host_devices=xla.cpu_cores())
+    if "jax" not in sys.modules and (sweep_options or host_devices):
+        xla.configure(host_devices=xla.cpu_cores() if host_devices else None, options=sweep_options)
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -146,7 +146,7 @@ def _cmd_response(args) -> int:
 
 
 def _cmd_tune(args) -> int:
-    _setup_jax()
+    _setup_jax(sweep_options=False)
     from jaxacrobot.drivers.tune import TuneSpec, run_tune
 
     spec = _load(TuneSpec, args.config, args.set)
@@ -254,7 +254,7 @@ def _cmd_emulate(args) -> int:
                        ("emulator.duration_s", args.duration)):
         if value is not None:
             overrides.append(f"{key}={value}")
-    _setup_jax(sweep_options=False)
+    _setup_jax(sweep_options=False, host_devices=False)
     import numpy as np
 
     from jaxacrobot.drivers.emulate import EmulatorSpec, run_emulate

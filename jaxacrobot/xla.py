@@ -27,9 +27,11 @@ floating-point contraction (FMA) can differ at the last bit, so the test suite
 checks that the paper's maps are identical with and without these options. They
 apply to every JAX program of the process, which is why a library import never
 sets them: only entry points (the CLI, benchmarks, scripts) that own the process do.
-Not every program gains: the emulator's one-state valve-driven stepper takes XLA many
-minutes and gigabytes to compile under multi-output fusion, so ``jaxacrobot emulate``
-starts without these options.
+Not every program gains: the emulator's one-state valve-driven stepper, and the tuning
+loop's forward-mode gradient of the basin surrogate, take XLA many minutes and gigabytes
+to compile under these options (the LQR tuning gradient ran out of 24 GB; without them it
+compiles normally), so ``jaxacrobot emulate`` and ``jaxacrobot tune`` start without them
+(``tune`` still exposes one host device per core).
 """
 
 from __future__ import annotations
@@ -55,7 +57,7 @@ def cpu_cores() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
-def merged_flags(flags: str, host_devices: int | None = None) -> str:
+def merged_flags(flags: str, host_devices: int | None = None, options: bool = True) -> str:
     """``flags`` (an ``XLA_FLAGS`` value) with :data:`CPU_OPTIONS` and a host device count added.
 
     Settings already present in ``flags`` win: an ``xla_backend_extra_options`` entry
@@ -66,6 +68,7 @@ def merged_flags(flags: str, host_devices: int | None = None) -> str:
         flags: the current ``XLA_FLAGS`` (may be empty).
         host_devices: CPU devices to expose (one per core makes sweeps shard over
             every core); None leaves the count alone.
+        options: add :data:`CPU_OPTIONS` (False: only the device count changes).
     """
     tokens = flags.split()
     extra: dict[str, str] = {}
@@ -78,12 +81,13 @@ def merged_flags(flags: str, host_devices: int | None = None) -> str:
                     extra[key] = value
         else:
             rest.append(tok)
-    merged = {**CPU_OPTIONS, **extra}
+    merged = {**(CPU_OPTIONS if options else {}), **extra}
     if host_devices is not None and not any(t.startswith("--xla_force_host_platform_device_count") for t in rest):
         if int(host_devices) < 1:
             raise ValueError(f"host_devices: must be >= 1, got {host_devices!r}")
         rest.append(f"--xla_force_host_platform_device_count={int(host_devices)}")
-    rest.append(_EXTRA + ",".join(f"{k}={v}" for k, v in merged.items()))
+    if merged:
+        rest.append(_EXTRA + ",".join(f"{k}={v}" for k, v in merged.items()))
     return " ".join(rest)
 
 
@@ -98,11 +102,12 @@ def _backends_started() -> bool:
         return True
 
 
-def configure(host_devices: int | None = None) -> bool:
+def configure(host_devices: int | None = None, options: bool = True) -> bool:
     """Put :data:`CPU_OPTIONS` (and a host device count) into ``XLA_FLAGS`` for this process.
 
     Args:
         host_devices: CPU devices to expose; None leaves the count as it is.
+        options: False sets only the device count.
 
     Returns:
         True if the options will take effect; False if a JAX backend has already
@@ -110,5 +115,5 @@ def configure(host_devices: int | None = None) -> bool:
     """
     if _backends_started():
         return False
-    os.environ["XLA_FLAGS"] = merged_flags(os.environ.get("XLA_FLAGS", ""), host_devices)
+    os.environ["XLA_FLAGS"] = merged_flags(os.environ.get("XLA_FLAGS", ""), host_devices, options)
     return True

@@ -41,3 +41,11 @@ def test_configure_is_a_no_op_once_jax_has_started():
     before = os.environ.get("XLA_FLAGS")
     assert xla.configure(host_devices=2) is False
     assert os.environ.get("XLA_FLAGS") == before
+
+
+def test_merged_flags_without_the_options_sets_only_the_device_count():
+    # `jaxacrobot tune` and `emulate` start this way (programs that compile badly under them)
+    out = xla.merged_flags("", host_devices=2, options=False)
+    assert out == "--xla_force_host_platform_device_count=2"
+    user = "--xla_backend_extra_options=xla_cpu_use_multi_output_fusion=false"
+    assert xla.merged_flags(user, host_devices=None, options=False) == user

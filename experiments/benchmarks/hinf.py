@@ -33,7 +33,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
 import itertools  # noqa: E402
-import json  # noqa: E402
 import math  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
@@ -42,6 +41,8 @@ import time  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+
+from _record import record  # noqa: E402
 
 
 def _median_time(fn, repeats):
@@ -171,7 +172,7 @@ def main():
             "gamma_range": [float(np.min(g_jax)), float(np.max(g_jax))],
         },
     }
-    print(json.dumps(out))
+    record("hinf", out)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,6 @@ import os
 # that had run JAX). One BLAS thread for both sides; must be set before numpy loads.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import json  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
 
@@ -25,6 +24,8 @@ import numpy as np  # noqa: E402
 import scipy.linalg as sla  # noqa: E402
 
 from jaxacrobot.control.lqr import lqr  # noqa: E402
+
+from _record import record  # noqa: E402
 
 SYSTEMS = 1000
 N_STATES = 4
@@ -86,8 +87,8 @@ def main():
 
     K = np.asarray(res.K)
     rel = np.linalg.norm(K - K_ref, axis=(1, 2)) / np.linalg.norm(K_ref, axis=(1, 2))
-    print(
-        json.dumps(
+    record(
+        "lqr",
             {
                 "benchmark": "lqr",
                 "systems": SYSTEMS,
@@ -104,8 +105,7 @@ def main():
                 "devices": len(jax.devices()),
                 "backend": jax.default_backend(),
                 "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
-            }
-        )
+            },
     )
 
 

@@ -26,6 +26,8 @@ import time
 import jax
 import numpy as np
 
+from _record import record
+
 SPONG_K = np.array([-242.52, -96.33, -104.59, -49.05])
 
 
@@ -170,7 +172,7 @@ def main() -> None:
         "machine": platform.machine(),
         "jax": jax.__version__,
     })
-    print(json.dumps(out))
+    record("roa_speed", out)
 
 
 if __name__ == "__main__":

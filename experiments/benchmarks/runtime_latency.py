@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import math
 import os
 import platform
@@ -41,6 +40,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 from jaxacrobot.runtime import BalanceRuntime, SensorFrame, write_artifact  # noqa: E402
 from jaxacrobot.runtime._examples import example_document  # noqa: E402
+
+from _record import record  # noqa: E402
 
 
 class NaiveNumpyRuntime:
@@ -227,7 +228,7 @@ def main() -> None:
     result["python"] = platform.python_version()
     result["numpy"] = np.__version__
     result["machine"] = platform.machine()
-    print(json.dumps(result))
+    record("runtime_latency", result)
 
 
 if __name__ == "__main__":

@@ -22,6 +22,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from _record import record
+
 from jaxacrobot import xla
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -87,7 +89,7 @@ def main() -> None:
             walls[name] = json.loads(path.read_text()).get("timing_s")
     base = runs["objective"]["warm_s"]
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
-    print(json.dumps({
+    record("tune", {
         "benchmark": "tune_objective_and_gradient",
         "config": args.config,
         "initial_conditions": runs["forward"]["initial_conditions"],
@@ -105,7 +107,7 @@ def main() -> None:
         "load_average_1min": None if load is None else round(load, 2),
         "cpu": platform.processor() or platform.machine(),
         "python": platform.python_version(),
-    }))
+    })
 
 
 if __name__ == "__main__":
