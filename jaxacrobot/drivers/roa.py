@@ -209,7 +209,8 @@ def run_roa(spec: RoaSpec, *, progress=None, controller: Controller | None = Non
         "synthesis": synthesis,
         "criteria": {**dump(criteria), "reference_used": "rest" if use_rest else "set_point"},
         "sim": {**dump(spec.sim), "integrator": "rk4", "dtype": "float64"},
-        "certificate": None if cert is None else {"level": cert.level, "samples": cert.samples},
+        "certificate": None if cert is None else {"level": cert.level, "proven_level": cert.proven_level,
+                                                  "samples": cert.samples},
         "set_point_deg": [math.degrees(x_eq[0]), math.degrees(x_eq[1])],
         "closed_loop_equilibrium": {k: v for k, v in rest.items() if k != "xi"},
     }

@@ -10,9 +10,9 @@ Each initial condition is simulated with fixed-step RK4 on the closed loop
 
 Initial conditions are retired as soon as their outcome is certain and never
 sooner: on divergence, or on entering a sublevel set of the closed-loop
-Lyapunov function verified invariant for the integrator's step map and
+Lyapunov function proven invariant under the sweep's floating-point step and
 contained in the tolerance band (:mod:`jaxacrobot.roa.certificate`). The map is
-therefore identical to the full-horizon run (tests prove it on the paper's
+therefore identical to the full-horizon run (tests check it on the paper's
 configurations).
 
 Work is organised as a queue per device: a fixed number of slots (64) is
