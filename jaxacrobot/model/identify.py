@@ -176,7 +176,7 @@ def identify_com(
             "does not change the fitted poses (poses alone identify only two of lc1, alpha1, "
             "lc2; add holding torques or fix one)"
         )
-    cov = (Vt.T / s**2) @ Vt
+    cov = (Vt.T / (s**2)[None, :]) @ Vt
     dof = max(n_res - len(fit), 1)
     return COMFit(
         params=dataclasses.replace(p, **{n: float(v) for n, v in zip(fit, np.asarray(theta))}),
