@@ -5,6 +5,9 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -44,3 +47,11 @@ REGRESSION = json.loads((Path(__file__).parent / "data" / "regression.json").rea
 def sha(bits) -> str:
     """A 16-hex-digit digest of a boolean map (row-major bits)."""
     return hashlib.sha256(np.packbits(np.asarray(bits, bool).ravel()).tobytes()).hexdigest()[:16]
+
+
+def run_float32(code: str) -> None:
+    """Run ``code`` in a fresh Python with x64 off and one host device; fail with its stderr."""
+    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]

@@ -38,6 +38,8 @@ from jaxacrobot.roa import proof
 from jaxacrobot.roa.sweep import step_batch
 from jaxacrobot.spec import load, load_toml
 
+from helpers import run_float32
+
 _WIDE = np.finfo(np.longdouble).nmant > np.finfo(np.float64).nmant
 
 
@@ -519,10 +521,7 @@ def test_no_certificate_for_a_neutral_mode_and_for_float32():
         "c = StateFeedback(jnp.asarray([-242.52, -96.33, -104.59, -49.05]), x, u)\n"
         "assert certify(model.TorquePlant(p), c, x, dt=0.0005, tolerance_deg=5.0) is None\n"
     )
-    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
-    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"
-    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-2000:]
+    run_float32(code)
 
 
 def test_the_screen_withdraws_a_wrong_proof(loops, monkeypatch):

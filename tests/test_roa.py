@@ -26,7 +26,7 @@ from jaxacrobot.roa import DEFAULT_DT, Criteria, GridSpec, certify, make_grid, o
 from jaxacrobot.sim import rollout
 from jaxacrobot.spec import ConfigError, load, load_toml
 
-from helpers import REGRESSION, sha
+from helpers import REGRESSION, run_float32, sha
 
 DATA = Path(__file__).parent / "data"
 SPONG_K = [-242.52, -96.33, -104.59, -49.05]
@@ -142,10 +142,7 @@ def test_float32_sweep_resumes_suspended_runs():
         "except ValueError as e:\n"
         "    assert str(e).startswith('dt:'), e\n"
     )
-    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
-    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"
-    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-2000:]
+    run_float32(code)
 
 
 @pytree
