@@ -29,9 +29,9 @@ apply to every JAX program of the process, which is why a library import never
 sets them: only entry points (the CLI, benchmarks, scripts) that own the process do.
 Not every program gains: the emulator's one-state valve-driven stepper, and the tuning
 loop's forward-mode gradient of the basin surrogate, take XLA many minutes and gigabytes
-to compile under these options (the LQR tuning gradient ran out of 24 GB; without them it
-compiles normally), so ``jaxacrobot emulate`` and ``jaxacrobot tune`` start without them
-(``tune`` still exposes one host device per core).
+to compile under these options (and compile normally without them), so ``jaxacrobot
+emulate`` and ``jaxacrobot tune`` start without them (``tune`` still exposes one host
+device per core).
 """
 
 from __future__ import annotations

@@ -86,11 +86,16 @@ _BUILDERS = {
 
 @pytest.fixture(scope="module")
 def loops():
+    return _per_name(lambda name: _BUILDERS[name]())
+
+
+def _per_name(build):
+    """``name -> build(name)``, computed once per name (the module-scoped fixtures' cache)."""
     cache = {}
 
     def get(name):
         if name not in cache:
-            cache[name] = _BUILDERS[name]()
+            cache[name] = build(name)
         return cache[name]
 
     return get
@@ -98,15 +103,11 @@ def loops():
 
 @pytest.fixture(scope="module")
 def certs(loops):
-    cache = {}
+    def build(name):
+        plant, c, x_eq, dt = loops(name)
+        return certify(plant, c, x_eq, dt=dt, tolerance_deg=5.0, directions=0)
 
-    def get(name):
-        if name not in cache:
-            plant, c, x_eq, dt = loops(name)
-            cache[name] = certify(plant, c, x_eq, dt=dt, tolerance_deg=5.0, directions=0)
-        return cache[name]
-
-    return get
+    return _per_name(build)
 
 
 @jax.jit
@@ -173,15 +174,11 @@ class _Step:
 
 @pytest.fixture(scope="module")
 def steps(loops):
-    cache = {}
+    def build(name):
+        plant, c, _, dt = loops(name)
+        return _Step(plant, c, dt)
 
-    def get(name):
-        if name not in cache:
-            plant, c, x_eq, dt = loops(name)
-            cache[name] = _Step(plant, c, dt)
-        return cache[name]
-
-    return get
+    return _per_name(build)
 
 
 def _xi_eq(c, x_eq):
