@@ -89,7 +89,7 @@ def _cmd_info(args) -> int:
     return 0
 
 
-def _run_map(spec, out_dir, label: str) -> dict:
+def _run_map(spec, out_dir, label: str, args) -> dict:
     from jaxacrobot.drivers import figures
     from jaxacrobot.drivers.output import Progress, json_bytes
     from jaxacrobot.drivers.roa import run_roa
@@ -101,6 +101,7 @@ def _run_map(spec, out_dir, label: str) -> dict:
             doc = run_roa(spec, progress=bar)
     finally:
         bar.close()
+    doc["provenance"] = _provenance(args, hinf=doc["design"]["kind"] == "hinf")
     _write(out_dir, {
         "roa.json": json_bytes(doc),
         "roa.png": lambda path: figures.plot_map(doc, path),
@@ -110,7 +111,9 @@ def _run_map(spec, out_dir, label: str) -> dict:
 
 
 def _summary(doc: dict) -> str:
-    return (f"{doc['name'] or 'roa'}: {doc['count']}/{doc['total']} converged "
+    frag = "" if not doc.get("fragile_count") else (f", {doc['fragile_count']} fragile: "
+                                                    f"{doc['count_range'][0]}-{doc['count_range'][1]}")
+    return (f"{doc['name'] or 'roa'}: {doc['count']}/{doc['total']} converged{frag} "
             f"({doc['sweep_s']:.2f} s sweep, {doc['devices']} device(s))")
 
 
@@ -119,7 +122,8 @@ def _cmd_roa(args) -> int:
     from jaxacrobot.drivers.roa import RoaSpec
 
     spec = _load(RoaSpec, args.config, args.set)
-    doc = _run_map(spec, args.out, f"roa {spec.name or args.config}")
+    _prefetch_provenance()
+    doc = _run_map(spec, args.out, f"roa {spec.name or args.config}", args)
     print(_summary(doc))
     return 0
 
@@ -145,6 +149,28 @@ def _cmd_response(args) -> int:
     return 0
 
 
+def _provenance(args, hinf: bool) -> dict:
+    """The ``"provenance"`` entry of the result files this command writes."""
+    from jaxacrobot.drivers.provenance import record
+
+    with _usage_errors(RuntimeError):
+        return record(" ".join(["jaxacrobot", *args.argv]), hinf=hinf)
+
+
+def _prefetch_provenance() -> None:
+    from jaxacrobot.drivers.provenance import prefetch
+
+    prefetch()
+
+
+def _cmd_fingerprint(args) -> int:
+    _setup_jax()
+    from jaxacrobot.drivers.provenance import compute_fingerprint, fingerprint
+
+    print(compute_fingerprint() if args.no_cache else fingerprint())
+    return 0
+
+
 def _cmd_tune(args) -> int:
     _setup_jax(sweep_options=False)
     from jaxacrobot.drivers.tune import TuneSpec, run_tune
@@ -153,8 +179,9 @@ def _cmd_tune(args) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} exists and is not a directory")
+    _prefetch_provenance()
     with _usage_errors(ValueError):
-        doc = run_tune(spec, out)
+        doc = run_tune(spec, out, provenance=_provenance(args, hinf=spec.controller.kind == "hinf"))
     before, after = doc.get("count_before"), doc.get("count_after")
     print(f"tune {args.config}: exact count {before} -> {after} of {doc.get('total')} -> {args.out}")
     return 0
@@ -166,9 +193,11 @@ def _cmd_synth(args) -> int:
     from jaxacrobot.drivers.synth import SynthSpec, run_synth
 
     spec = _load(SynthSpec, args.config, args.set)
+    _prefetch_provenance()
     with _usage_errors(ValueError):
         summary, files = run_synth(spec, log=lambda s: print(s, flush=True),
-                                   progress_factory=lambda label: Progress(label, unit="initial conditions"))
+                                   progress_factory=lambda label: Progress(label, unit="initial conditions"),
+                                   provenance=_provenance(args, hinf=True))
     _write(args.out, files)
     print(f"synth {spec.name or args.config}: gamma {summary['gamma']:.4g}, {len(summary['maps'])} maps -> {args.out}")
     return 0
@@ -193,9 +222,10 @@ def _cmd_reproduce(args) -> int:
     from jaxacrobot.drivers.roa import RoaSpec
 
     specs = [(p.stem, _load(RoaSpec, p)) for p in paths]  # all validated before any run
+    _prefetch_provenance()
     rows = []
     for stem, spec in specs:
-        doc = _run_map(spec, Path(args.out) / stem, f"reproduce {stem}")
+        doc = _run_map(spec, Path(args.out) / stem, f"reproduce {stem}", args)
         print(_summary(doc), flush=True)
         rows.append({"config": stem, "count": doc["count"], "total": doc["total"], "sweep_s": doc["sweep_s"]})
     _write(args.out, {"summary.json": json_bytes(rows)})
@@ -314,6 +344,10 @@ def _build_parser() -> argparse.ArgumentParser:
     tn.add_argument("--out", required=True, help="output directory: result.json, history.csv, figures")
     tn.set_defaults(func=_cmd_tune)
 
+    fp = sub.add_parser("fingerprint", help="the numerics fingerprint result files record (docs/results.md)")
+    fp.add_argument("--no-cache", action="store_true", help="compute it in this process instead of the cache")
+    fp.set_defaults(func=_cmd_fingerprint)
+
     rep = sub.add_parser("reproduce", help="every paper ROA map (Figs. 2, 3 and the r = 3/4 m LQR)")
     rep.add_argument("--out", required=True, help="output directory, one folder per config")
     rep.add_argument("--configs", default=None, help="folder of the paper configs (default: experiments/configs)")
@@ -346,7 +380,9 @@ def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit status."""
     parser = _build_parser()
     try:
+        argv = sys.argv[1:] if argv is None else list(argv)
         args = parser.parse_args(argv)
+        args.argv = argv
         return args.func(args)
     except UsageError as err:
         print(f"jaxacrobot: error: {err}", file=sys.stderr)

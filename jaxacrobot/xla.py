@@ -24,7 +24,8 @@ sweep's RK4 step (10-degree Spong map, 2-core CPU; README, Benchmarks):
 
 Neither changes the arithmetic of an operation; where fusion boundaries move,
 floating-point contraction (FMA) can differ at the last bit, so the test suite
-checks that the paper's maps are identical with and without these options. They
+checks that the paper's maps are identical with and without these options (a map's
+fragile cells, :mod:`jaxacrobot.roa.fragile`, can differ). They
 apply to every JAX program of the process, which is why a library import never
 sets them: only entry points (the CLI, benchmarks, scripts) that own the process do.
 Not every program gains: the emulator's one-state valve-driven stepper, and the tuning

@@ -25,7 +25,7 @@ def _pyplot():
 
 
 def plot_map(doc: dict, path=None, ax=None):
-    """Hollow diamonds on converged cells, a solid diamond at the set point.
+    """Hollow diamonds on converged cells, red crosses on fragile cells, a solid diamond at the set point.
 
     Args:
         doc: an ``roa.json`` document (see :func:`jaxacrobot.drivers.roa.run_roa`).
@@ -48,6 +48,12 @@ def plot_map(doc: dict, path=None, ax=None):
     size = 30 if max(len(d1), len(d2)) <= 40 else 6
     ax.scatter(q1s + d1[i], q2s + d2[j], marker="D", s=size, facecolors="none", edgecolors="k", linewidths=0.8,
                label=f"converged ({doc['count']}/{doc['total']})")
+    fragile = doc.get("fragile")
+    if fragile is not None and np.any(fragile):
+        fi, fj = np.nonzero(np.asarray(fragile, dtype=bool))
+        lo, hi = doc["count_range"]
+        ax.scatter(q1s + d1[fi], q2s + d2[fj], marker="x", s=size, c="tab:red", linewidths=0.9,
+                   label=f"fragile ({len(fi)}: count {lo}-{hi})")
     ax.scatter([q1s], [q2s], marker="D", s=size * 1.6, c="k", label="set point")
     ax.set_xlim(q1s + d1[0] - 10, q1s + d1[-1] + 10)
     ax.set_ylim(q2s + d2[0] - 10, q2s + d2[-1] + 10)

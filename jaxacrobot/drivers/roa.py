@@ -31,6 +31,7 @@ document. Config schema (every table but ``[model]`` and ``[controller]`` is opt
     dt = 0.0005        # RK4 step (s)
     devices = 0        # 0 = all devices
     early_retirement = true   # false: every initial condition runs to the horizon
+    fragility_rad = 1e-9      # rerun from q1 + this and q2 + this; cells that flip are fragile (0 = skip)
 """
 
 import dataclasses
@@ -48,6 +49,7 @@ from jaxacrobot.model.params import AcrobotParams
 from jaxacrobot.model.plant import Plant, PlantSpec, make_plant
 from jaxacrobot.model.presets import PRESETS
 from jaxacrobot.roa.certificate import certify
+from jaxacrobot.roa.fragile import count_range, fragile_cells
 from jaxacrobot.roa.grid import GridSpec, make_grid
 from jaxacrobot.roa.rest import rest_point
 from jaxacrobot.roa.response import push_response
@@ -176,6 +178,9 @@ def run_roa(spec: RoaSpec, *, progress=None, controller: Controller | None = Non
     # certificate are computed (it depends on shapes, not on their values)
     compile_ahead(plant, ctrl, grid.x0, dt=spec.sim.dt, criteria=criteria, devices=devices,
                   progress=progress is not None)
+    if spec.sim.fragility_rad > 0:  # the reruns' program (twice the initial conditions)
+        compile_ahead(plant, ctrl, np.concatenate([grid.x0, grid.x0]), dt=spec.sim.dt, criteria=criteria,
+                      devices=devices, progress=progress is not None)
     rest = rest_point(plant, ctrl, x_eq)
     # criteria.reference = "rest": measure against the closed loop's stable rest point; when
     # there is none, against the set point (recorded as reference_used)
@@ -185,9 +190,21 @@ def run_roa(spec: RoaSpec, *, progress=None, controller: Controller | None = Non
     cert = None
     if spec.sim.early_retirement:
         cert = certify(plant, ctrl, x_eq, dt=spec.sim.dt, tolerance_deg=criteria.tolerance_deg, xi_eq=xi_ref)
+    q1_star = None if xi_ref is None else float(xi_ref[0])
+    delta = spec.sim.fragility_rad
+    n = grid.x0.shape[0]
+    share = 3 if delta > 0 else 1  # the fragility check sweeps twice as many runs again
+
+    def part(offset):
+        return None if progress is None else (lambda done, _total: progress(offset + done, share * n))
+
     res = sweep(plant, ctrl, grid.x0, dt=spec.sim.dt, criteria=criteria, certificate=cert, devices=devices,
-                progress=progress, q1_star=None if xi_ref is None else float(xi_ref[0]))
+                progress=part(0), q1_star=q1_star)
     conv = res.converged.reshape(grid.shape)
+    frag = None
+    if delta > 0:
+        frag = fragile_cells(plant, ctrl, grid.x0, res.converged, delta=delta, dt=spec.sim.dt, criteria=criteria,
+                             certificate=cert, devices=devices, q1_star=q1_star, progress=part(n))
     return {
         "name": spec.name,
         "q1_offsets_deg": grid.q1_offsets_deg.tolist(),
@@ -197,9 +214,13 @@ def run_roa(spec: RoaSpec, *, progress=None, controller: Controller | None = Non
         "decided_s": np.round(res.decided_s.reshape(grid.shape), 6).tolist(),
         "count": int(conv.sum()),
         "total": int(conv.size),
+        "fragile": None if frag is None else frag.fragile.reshape(grid.shape).astype(int).tolist(),
+        "fragile_count": None if frag is None else int(frag.fragile.sum()),
+        "count_range": None if frag is None else list(count_range(res.converged, frag.fragile)),
         "certified_early": int(res.certified.sum()),
         "elapsed_s": round(time.perf_counter() - t0, 4),
         "sweep_s": round(res.elapsed_s, 4),
+        "fragility_s": None if frag is None else round(frag.elapsed_s, 4),
         "devices": res.devices,
         "backend": jax.default_backend(),
         "model": model_document(spec.model),

@@ -204,7 +204,8 @@ def case_specs(spec: SynthSpec) -> list[tuple[dict, RoaSpec]]:
 
 
 def run_synth(spec: SynthSpec, *, log: Callable[[str], None] | None = None,
-              progress_factory: Callable[[str], Any] | None = None) -> tuple[dict, dict]:
+              progress_factory: Callable[[str], Any] | None = None,
+              provenance: dict | None = None) -> tuple[dict, dict]:
     """Run a synth experiment.
 
     Args:
@@ -212,6 +213,8 @@ def run_synth(spec: SynthSpec, *, log: Callable[[str], None] | None = None,
         log: called with one line per finished step (e.g. ``print``).
         progress_factory: ``progress_factory(label)`` returns a sweep progress callback with
             a ``close()``.
+        provenance: the ``"provenance"`` entry of every JSON result
+            (:func:`jaxacrobot.drivers.provenance.record`).
 
     Returns:
         ``(summary, files)``: the ``summary.json`` document and ``{relative path: bytes |
@@ -230,6 +233,8 @@ def run_synth(spec: SynthSpec, *, log: Callable[[str], None] | None = None,
         f"{design.full[0].shape[0]} states" + (f", reduced to {ev.reduced_order} (bound "
                                                f"{reduced.bound:.3g})" if reduced else ""))
     ctrl_doc = {"name": spec.name, **controller_document(shown, p, ev.set_points_deg)}
+    stamp = {} if provenance is None else {"provenance": provenance}
+    ctrl_doc.update(stamp)
     files: dict[str, Any] = {
         "controller.json": json_bytes(ctrl_doc),
         "bode_weights.png": lambda path: figures.bode_weights(design, path),
@@ -253,11 +258,13 @@ def run_synth(spec: SynthSpec, *, log: Callable[[str], None] | None = None,
             if bar is not None:
                 bar.close()
         eq = doc["closed_loop_equilibrium"]
-        rows.append({**info, "count": doc["count"], "total": doc["total"], "sweep_s": doc["sweep_s"],
+        rows.append({**info, "count": doc["count"], "total": doc["total"], "fragile": doc["fragile_count"],
+                     "count_range": doc["count_range"], "sweep_s": doc["sweep_s"],
                      "certified_early": doc["certified_early"],
                      "rest_offset_q1_deg": None if not eq["found"] else round(eq["q1_offset_deg"], 4),
                      "rest_max_real_eig": None if not eq["found"] else round(eq["max_real_eig"], 4)})
         d = f"maps/{info['case']}"
+        doc.update(stamp)
         files[f"{d}/roa.json"] = json_bytes(doc)
         files[f"{d}/roa.png"] = (lambda doc_: (lambda path: figures.plot_map(doc_, path)))(doc)
         files[f"{d}/config.toml"] = to_toml(dump(rs)).encode()
@@ -286,6 +293,7 @@ def run_synth(spec: SynthSpec, *, log: Callable[[str], None] | None = None,
         "criteria": dump(spec.criteria),
         "sim": dump(spec.sim),
         "elapsed_s": round(time.perf_counter() - t0, 2),
+        **stamp,
     }
     files["summary.json"] = json_bytes(summary)
     files["summary.md"] = summary_table(rows).encode()
@@ -311,13 +319,17 @@ def summary_table(rows: list[dict]) -> str:
             r = next((r for r in rows if key(r) == k and r["controller"] == c), None)
             if r is None:
                 cells.append("—")
-            elif (ms, js) != (1.0, 1.0) and ref == "set_point" and r.get("rest_offset_q1_deg") is not None:
-                cells.append(f"{r['count']} ({r['rest_offset_q1_deg']:+.1f}°)")
             else:
-                cells.append(str(r["count"]))
+                cell = str(r["count"])
+                if r.get("fragile"):
+                    cell += f" [{r['count_range'][0]}–{r['count_range'][1]}]"
+                if (ms, js) != (1.0, 1.0) and ref == "set_point" and r.get("rest_offset_q1_deg") is not None:
+                    cell += f" ({r['rest_offset_q1_deg']:+.1f}°)"
+                cells.append(cell)
         lines.append(f"| {fid} | x{ms:g}, x{js:g} | {ref.replace('_', ' ')} | {q:g} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + (
-        f"\n\nCounts of {total} initial conditions. With a model error the loop rests off the set point "
+        f"\n\nCounts of {total} initial conditions; in square brackets, the range the map's fragile cells "
+        "allow (cells whose outcome flips when q1 or q2 starts sim.fragility_rad away). With a model error the loop rests off the set point "
         "(no integral action; the holding torque is the design model's). Measured against the set "
         "point (the paper's criterion), a map counts only initial conditions that end within the "
         "tolerance of the set point; the offset of link 1 at rest is in brackets. Measured against "

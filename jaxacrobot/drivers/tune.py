@@ -378,8 +378,10 @@ def _count(cache: _Cache, spec: TuneSpec, key: str, d: dict, grid: GridSpec) -> 
     p = d["model"]
     plant = spec.constraint.plant(make_plant(p, spec.plant.fidelity), smooth=False)
     res = exact_count(plant, d["controller"], _set_point(spec, p), grid, spec.criteria, spec.sim.dt,
-                      devices=spec.sim.devices or None, early_retirement=spec.sim.early_retirement)
-    out = {"count": res["count"], "total": res["total"], "certified_early": res["certified_early"],
+                      devices=spec.sim.devices or None, early_retirement=spec.sim.early_retirement,
+                      fragility_rad=spec.sim.fragility_rad)
+    out = {"count": res["count"], "total": res["total"], "fragile_count": res["fragile_count"],
+           "count_range": res["count_range"], "certified_early": res["certified_early"],
            "sweep_s": res["sweep_s"], "converged": res["converged"].astype(int).tolist(),
            "q1_offsets_deg": res["q1_offsets_deg"].tolist(), "q2_offsets_deg": res["q2_offsets_deg"].tolist()}
     cache.put(key, out)
@@ -467,7 +469,7 @@ def _bisect(spec: TuneSpec, problem: Problem, designs: _Designs, cache: _Cache, 
 
 
 def run_tune(spec: TuneSpec, out_dir, *, resume: bool = True, progress: bool | None = None,
-             max_new_iterations: int | None = None) -> dict | None:
+             max_new_iterations: int | None = None, provenance: dict | None = None) -> dict | None:
     """Run a tuning experiment; write its outputs to ``out_dir``; return ``result.json``'s document.
 
     Args:
@@ -477,6 +479,7 @@ def run_tune(spec: TuneSpec, out_dir, *, resume: bool = True, progress: bool | N
         progress: progress bars on stderr (default: when stderr is a terminal).
         max_new_iterations: stop after this many new gradient iterations, leaving the
             checkpoint (returns None); for tests and time-boxed sessions.
+        provenance: the result's ``"provenance"`` entry (:func:`jaxacrobot.drivers.provenance.record`).
     """
     t_start = time.perf_counter()
     out = Path(out_dir)
@@ -590,6 +593,8 @@ def run_tune(spec: TuneSpec, out_dir, *, resume: bool = True, progress: bool | N
                        "backend": jax.default_backend()})
 
     # 6. outputs, all at once
+    if provenance is not None:
+        doc["provenance"] = provenance
     reported = doc["reported_design"]
     gfirst = _grid_name(spec.verify.grids_deg[0])
     files = {

@@ -2,6 +2,9 @@
 
 from jaxacrobot.roa.certificate import Certificate as Certificate
 from jaxacrobot.roa.certificate import certify as certify
+from jaxacrobot.roa.fragile import Fragility as Fragility
+from jaxacrobot.roa.fragile import count_range as count_range
+from jaxacrobot.roa.fragile import fragile_cells as fragile_cells
 from jaxacrobot.roa.grid import Grid as Grid
 from jaxacrobot.roa.grid import GridSpec as GridSpec
 from jaxacrobot.roa.grid import make_grid as make_grid

@@ -31,7 +31,8 @@ array per component and the RK4 stages combine components directly (no stacked
 intermediates), and the model's sines and cosines come from
 :func:`jaxacrobot.model.trig.sincos` (polynomials that fuse and vectorize) instead of XLA's
 scalar ``sin``/``cos``; the compiler options of :mod:`jaxacrobot.xla`, which entry points set,
-make it faster still (the maps are identical either way; README, Benchmarks).
+make it faster still (the paper maps are identical either way; a map's fragile cells,
+:mod:`jaxacrobot.roa.fragile`, can differ; README, Benchmarks).
 """
 
 import collections
@@ -110,11 +111,15 @@ class SimOptions:
         early_retirement: retire converged runs as soon as they enter a certified Lyapunov
             sublevel set (:mod:`jaxacrobot.roa.certificate`); False runs every initial
             condition to the horizon (divergence still ends a run at once).
+        fragility_rad: the perturbation of the fragility check (rad): maps are swept again
+            from initial conditions moved by this much in ``q1`` and in ``q2``, and the cells
+            whose outcome flips are reported (:mod:`jaxacrobot.roa.fragile`); 0 skips the check.
     """
 
     dt: float = quantity(DEFAULT_DT, unit="s", bound="pos", doc="RK4 step")
     devices: int = 0
     early_retirement: bool = True
+    fragility_rad: float = quantity(1e-9, unit="rad", bound="nonneg", doc="perturbation of the fragility check")
 
     def __post_init__(self):
         check_quantities(self)

@@ -1,0 +1,84 @@
+"""Regenerate every committed result and every published table: ``make results``.
+
+Runs each command that produces a file under ``experiments/results/`` with the current code
+(``JAXACROBOT_FINGERPRINT=1``, so each result records the numerics fingerprint of the code that
+made it; docs/results.md), then rewrites the tables of README.md and docs/*.md between their
+``<!-- results: NAME -->`` markers from those files and writes
+``experiments/results/index.json`` (experiments/results_tables.py). Takes long (the H-infinity
+evaluation and the four tuning runs dominate); not part of CI, which only checks that the
+committed results are current and that the tables equal them (tests/test_results.py).
+
+    python experiments/make_results.py              # everything
+    python experiments/make_results.py --only roa   # one stage: roa, synth, tune, tables
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "experiments" / "configs"
+RESULTS = ROOT / "experiments" / "results"
+sys.path.insert(0, str(ROOT / "experiments"))
+
+#: what each stage keeps of a command's output folder (figures a reader looks at, the JSON)
+KEEP = {
+    "roa": ("roa.json", "roa.png"),
+    "synth": ("summary.json", "summary.md", "controller.json", "counts.png", "responses.png", "bode_weights.png",
+              "bode_closed_loop.png"),
+    "tune": ("result.json",),
+}
+
+
+def roa_configs() -> list[Path]:
+    return sorted(p for p in CONFIGS.glob("*.toml") if p.stem.startswith(("fig", "wheel", "robot_")))
+
+
+def tune_configs() -> list[Path]:
+    return sorted(p for p in CONFIGS.glob("*.toml") if p.stem.startswith(("tune_", "codesign_")))
+
+
+def run(stage: str, config: Path, dest: Path) -> None:
+    """One command writing into ``dest``; then only the files of :data:`KEEP` stay there."""
+    cli = Path(sys.executable).with_name("jaxacrobot")
+    exe = [str(cli)] if cli.exists() else [sys.executable, "-m", "jaxacrobot"]
+    cmd = [*exe, stage, str(config.relative_to(ROOT)), "--out", str(dest.relative_to(ROOT))]
+    print("$ jaxacrobot", *cmd[len(exe):], flush=True)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, cwd=ROOT, check=True, env={**os.environ, "JAXACROBOT_FINGERPRINT": "1"})
+    for path in list(dest.iterdir()):
+        if path.name not in KEEP[stage]:
+            shutil.rmtree(path) if path.is_dir() else path.unlink()
+    print(f"  {time.perf_counter() - t0:.0f} s", flush=True)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", choices=("roa", "synth", "tune", "tables"), action="append",
+                    help="run only these stages (repeatable)")
+    args = ap.parse_args(argv)
+    stages = args.only or ["roa", "synth", "tune", "tables"]
+    if "roa" in stages:
+        for cfg in roa_configs():
+            run("roa", cfg, RESULTS / "roa" / cfg.stem)
+    if "synth" in stages:
+        run("synth", CONFIGS / "hinf_robot.toml", RESULTS / "hinf_robot")
+    if "tune" in stages:
+        for cfg in tune_configs():
+            run("tune", cfg, RESULTS / cfg.stem)
+    if "tables" in stages:
+        import results_tables
+
+        changed = results_tables.write_all(ROOT)
+        print("tables rewritten:", ", ".join(changed) if changed else "none changed")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,247 @@
+"""The published tables, rendered from the committed result files, and their index.
+
+Each table of README.md and docs/*.md that quotes counts sits between two markers::
+
+    <!-- results: NAME -->
+    | ... the table ... |
+    <!-- /results -->
+
+and is rendered here from ``experiments/results/``: :func:`write_all` (``make results``)
+rewrites them and ``experiments/results/index.json``; tests/test_results.py checks that the
+committed text equals what the committed results render to. A count with fragile cells
+(docs/results.md) is printed with its range, ``267 [265–269]``.
+
+Every count a table prints is looked up through :class:`Lookup`, which records an index
+entry ``{"table", "label", "command", "count", "total", "result"}``.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Callable
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "experiments" / "results"
+INDEX = RESULTS / "index.json"
+SET_POINTS = (30, 45, 60)
+
+
+class Lookup:
+    """Reads result files (relative to ``experiments/results``) and records what is quoted."""
+
+    def __init__(self, root: Path = ROOT):
+        self.results = root / "experiments" / "results"
+        self.entries: list[dict] = []
+        self.table = ""
+        self._docs: dict[str, dict] = {}
+
+    def doc(self, rel: str) -> dict:
+        if rel not in self._docs:
+            self._docs[rel] = json.loads((self.results / rel).read_text())
+        return self._docs[rel]
+
+    def _add(self, label, command, count, total, rel):
+        self.entries.append({"table": self.table, "label": label, "command": command, "count": count,
+                             "total": total, "result": f"experiments/results/{rel}"})
+
+    def roa(self, config: str) -> str:
+        """The count of ``roa/CONFIG/roa.json`` as printed: ``count`` or ``count [lo–hi]``."""
+        rel = f"roa/{config}/roa.json"
+        d = self.doc(rel)
+        self._add(config, f"jaxacrobot roa experiments/configs/{config}.toml", d["count"], d["total"], rel)
+        return _with_range(d["count"], d.get("fragile_count"), d.get("count_range"))
+
+    def roa_count(self, config: str) -> int:
+        return self.doc(f"roa/{config}/roa.json")["count"]
+
+    def roa_total(self, config: str) -> int:
+        return self.doc(f"roa/{config}/roa.json")["total"]
+
+    def synth(self, case: str) -> str:
+        """A map of ``hinf_robot/summary.json`` by its case label, as printed."""
+        rel = "hinf_robot/summary.json"
+        row = self.synth_row(case)
+        self._add(case, "jaxacrobot synth experiments/configs/hinf_robot.toml", row["count"], row["total"], rel)
+        return _with_range(row["count"], row.get("fragile"), row.get("count_range"))
+
+    def synth_row(self, case: str) -> dict:
+        rows = {r["case"]: r for r in self.doc("hinf_robot/summary.json")["maps"]}
+        return rows[case]
+
+    def tune(self, name: str, design: str, grid: str) -> str:
+        """A design's exact count in ``NAME/result.json`` on a verification grid: ``count / total``."""
+        rel = f"{name}/result.json"
+        d = self.doc(rel)
+        e = _design(d, design)
+        count, total = e["count"][grid], d["total"][grid]
+        self._add(f"{name}: {design}, {grid}", f"jaxacrobot tune experiments/configs/{name}.toml", count, total, rel)
+        return f"{count} / {total}"
+
+
+def _design(doc: dict, design: str) -> dict:
+    if design.startswith("baseline:"):
+        return doc["baselines"][design.split(":", 1)[1]]
+    return doc[design]
+
+
+def _with_range(count, fragile, rng) -> str:
+    return str(count) if not fragile else f"{count} [{rng[0]}–{rng[1]}]"
+
+
+def _compare(a: int, b: int) -> str:
+    return "<" if a < b else (">" if a > b else "=")
+
+
+# ---------------------------------------------------------------------------- the tables
+
+
+def paper_maps(r: Lookup) -> str:
+    sp, xk = r.roa_count("fig2_spong_lqr"), r.roa_count("fig2_xin_kaneda")
+    w58, w1116 = r.roa_count("fig3_wheel_r0.625"), r.roa_count("fig3_wheel_r0.6875")
+    w34, t34 = r.roa_count("wheel_r0.75_lqr"), r.roa_total("wheel_r0.75_lqr")
+    tot = r.roa_total("fig2_spong_lqr")
+    yes = lambda ok: "yes" if ok else "**no**"
+    rows = [
+        "| config | model | K | converged | paper says | agrees? |",
+        "| --- | --- | --- | --- | --- | --- |",
+        f"| `fig2_spong_lqr` | Spong | Spong's `[-242.52, -96.33, -104.59, -49.05]` | {r.roa('fig2_spong_lqr')} / {tot} "
+        "| Fig. 2 top | — |",
+        f"| `fig2_xin_kaneda` | Spong | Xin–Kaneda `[-253.3632, -106.7316, -110.0362, -52.7513]` | "
+        f"{r.roa('fig2_xin_kaneda')} / {tot} | \"larger than that of the original compensator\" | "
+        f"{yes(xk > sp)}: {xk} {_compare(xk, sp)} {sp} |",
+        f"| `fig3_wheel_r0.625` | wheeled, r = 5/8 m | `[196.9, 147.8, 119.4, 70.4]` | {r.roa('fig3_wheel_r0.625')} / "
+        f"{tot} | Fig. 3 top | larger than Spong's ({w58} {_compare(w58, sp)} {sp}): {yes(w58 > sp)} |",
+        f"| `fig3_wheel_r0.6875` | wheeled, r = 11/16 m | `[189.7, 154.4, 120.9, 73.9]` | "
+        f"{r.roa('fig3_wheel_r0.6875')} / {tot} | Fig. 3 bottom, larger than r = 5/8 | "
+        f"{yes(w1116 > w58)} ({w1116} {_compare(w1116, w58)} {w58}) |",
+        f"| `wheel_r0.75_lqr` | wheeled, r = 3/4 m | LQR, Q = I, R = 1: `[21.94, 20.52, 11.27, 7.74]` | "
+        f"{r.roa('wheel_r0.75_lqr')} / {t34} ({100 * w34 / t34:.1f} %) | \"fills the entire set\" | "
+        + ("yes |" if w34 == t34 else f"**no**: {t34 - w34} cells fail |"),
+    ]
+    return "\n".join(rows)
+
+
+def robot_lqr(r: Lookup) -> str:
+    cols = [("lqr4", "ideal"), ("lqr4", "lag"), ("lqr5", "lag"), ("lqr4", "pneumatic"), ("lqr5", "pneumatic")]
+    rows = ["| set point q1 | 4-state LQR, ideal torque | 4-state LQR, lag plant | 5-state LQR, lag plant | "
+            "4-state LQR, pneumatic plant | 5-state LQR, pneumatic plant |",
+            "| --- | --- | --- | --- | --- | --- |"]
+    for q in SET_POINTS:
+        rows.append(f"| {q}° | " + " | ".join(r.roa(f"robot_q{q}_{c}_{f}") for c, f in cols) + " |")
+    return "\n".join(rows)
+
+
+_CTRLS = ("hinf", "hinf_r8", "lqr4", "lqr5")
+
+
+def _triple(r: Lookup, fid: str, ctrl: str, suffix: str = "") -> str:
+    return " / ".join(r.synth(f"q{q}_{fid}_{ctrl}{suffix}") for q in SET_POINTS)
+
+
+def hinf_readme(r: Lookup) -> str:
+    rows = ["| plant | q1* | H∞ (19 states) | H∞ (8 states) | LQR 4-state | LQR 5-state |",
+            "| --- | --- | --- | --- | --- | --- |"]
+    qs = " / ".join(f"{q}°" for q in SET_POINTS)
+    for label, fid, suffix in (("lag", "lag", ""), ("pneumatic", "pneumatic", ""),
+                               ("lag, mass ×1.2, inertia ×1.2", "lag", "_m1.2_i1.2"),
+                               ("lag, mass ×0.8, inertia ×0.8", "lag", "_m0.8_i0.8")):
+        rows.append(f"| {label} | {qs} | " + " | ".join(_triple(r, fid, c, suffix) for c in _CTRLS) + " |")
+    rows.append(f"| same two, measured at the rest point | {qs} | " + " | ".join(
+        _triple(r, "lag", c, "_m1.2_i1.2_rest") + "; " + _triple(r, "lag", c, "_m0.8_i0.8_rest") for c in _CTRLS)
+        + " |")
+    return "\n".join(rows)
+
+
+def hinf_docs(r: Lookup) -> str:
+    rows = ["| plant | mass, inertia | criterion | q1* | H∞ (19) | H∞ (8) | LQR 4-state | LQR 5-state |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for fid in ("lag", "pneumatic"):
+        for q in SET_POINTS:
+            rows.append(f"| {fid} | nominal | set point | {q}° | "
+                        + " | ".join(r.synth(f"q{q}_{fid}_{c}") for c in _CTRLS) + " |")
+    qs = " / ".join(f"{q}°" for q in SET_POINTS)
+    errors = ((1.2, 1.2), (0.8, 0.8), (1.2, 0.8), (0.8, 1.2))
+    for ref, tag in (("set point", ""), ("rest", "_rest")):
+        for m, j in errors:
+            suffix = f"_m{m:g}_i{j:g}{tag}"
+            rows.append(f"| lag | ×{m:g}, ×{j:g} | {ref} | {qs} | "
+                        + " | ".join(_triple(r, "lag", c, suffix) for c in _CTRLS) + " |")
+    return "\n".join(rows)
+
+
+def tune_readme(r: Lookup) -> str:
+    g10, g5 = "10deg", "5deg"
+
+    def both(name, design):
+        a, b = r.tune(name, design, g10), r.tune(name, design, g5)
+        return f"{a.split(' / ')[0]} / {b.split(' / ')[0]}"
+
+    cw = r.doc("codesign_wheel/result.json")
+    rv = lambda design: _design(cw, design)["values"]["model.r"]
+    rows = [
+        "| experiment | start | tuned (gradient) | random search | baselines |",
+        "| --- | --- | --- | --- | --- |",
+        f"| `tune_lqr_spong`, \\|K\\| ≤ 300.8 | {both('tune_lqr_spong', 'start')} | {both('tune_lqr_spong', 'tuned')} "
+        f"| {both('tune_lqr_spong', 'random_search')} | Spong {both('tune_lqr_spong', 'baseline:spong1995')}, "
+        f"Xin–Kaneda {both('tune_lqr_spong', 'baseline:xin_kaneda')} |",
+        f"| `tune_lqr_wheel`, r = 5/8 m, \\|K\\| ≤ 285.4 | {both('tune_lqr_wheel', 'start')} | "
+        f"{both('tune_lqr_wheel', 'tuned')} | {both('tune_lqr_wheel', 'random_search')} | paper's K "
+        f"{both('tune_lqr_wheel', 'baseline:paper_r0.625')} |",
+        f"| `codesign_wheel`, \\|K\\| ≤ 285.4 | r = {rv('start'):.2f}: {both('codesign_wheel', 'start')} | "
+        f"r = {rv('tuned'):.3f}: {both('codesign_wheel', 'tuned')} | r = {rv('random_search'):.3f}: "
+        f"{both('codesign_wheel', 'random_search')} | smallest r reaching 95 % with the tuned weights: "
+        f"{rv('bisected'):.3f} m |",
+        f"| `tune_hinf_cutoffs`, robot at 45°, torque-lag plant, fc1 / fc2 / fh | default cutoffs "
+        f"{both('tune_hinf_cutoffs', 'start')} | {both('tune_hinf_cutoffs', 'tuned')} | "
+        f"{both('tune_hinf_cutoffs', 'random_search')} | robot LQR 4-state "
+        f"{both('tune_hinf_cutoffs', 'baseline:lqr4')}, 5-state {both('tune_hinf_cutoffs', 'baseline:lqr5')} |",
+    ]
+    return "\n".join(rows)
+
+
+#: name -> (file, renderer)
+TABLES: dict[str, tuple[str, Callable[[Lookup], str]]] = {
+    "paper_maps": ("README.md", paper_maps),
+    "robot_lqr": ("README.md", robot_lqr),
+    "hinf_maps": ("README.md", hinf_readme),
+    "hinf_maps_all": ("docs/hinf.md", hinf_docs),
+    "tune": ("README.md", tune_readme),
+}
+
+_BLOCK = re.compile(r"(<!-- results: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(\n<!-- /results -->)", re.S)
+
+
+def render(root: Path = ROOT) -> tuple[dict[str, str], list[dict]]:
+    """Every table rendered from the result files under ``root``, and the index entries."""
+    r = Lookup(root)
+    out = {}
+    for name, (_, fn) in TABLES.items():
+        r.table = f"{TABLES[name][0]}#{name}"
+        out[name] = fn(r)
+    return out, r.entries
+
+
+def blocks(text: str) -> dict[str, str]:
+    """The tables between markers in a document, by name."""
+    return {m["name"]: m["body"] for m in _BLOCK.finditer(text)}
+
+
+def write_all(root: Path = ROOT) -> list[str]:
+    """Rewrite every table and the index; returns the names of the tables that changed."""
+    tables, entries = render(root)
+    changed = []
+    for file in sorted({f for f, _ in TABLES.values()}):
+        path = root / file
+        text = path.read_text()
+        new = _BLOCK.sub(lambda m: (m.group(1) + tables[m["name"]] + m.group(4)) if m["name"] in tables
+                         else m.group(0), text)
+        missing = [n for n, (f, _) in TABLES.items() if f == file and n not in blocks(text)]
+        if missing:
+            raise ValueError(f"{file}: no <!-- results: NAME --> marker for {', '.join(missing)}")
+        if new != text:
+            changed += [n for n, b in blocks(new).items() if blocks(text).get(n) != b]
+            path.write_text(new)
+    (root / "experiments" / "results" / "index.json").write_text(json.dumps(entries, indent=1) + "\n")
+    return changed
