@@ -9,7 +9,7 @@ evaluation and the four tuning runs dominate); not part of CI, which only checks
 committed results are current and that the tables equal them (tests/test_results.py).
 
     python experiments/make_results.py              # everything
-    python experiments/make_results.py --only roa   # one stage: roa, synth, tune, tables
+    python experiments/make_results.py --only roa   # one stage: roa, synth, surrogate, tune, tables
 """
 
 from __future__ import annotations
@@ -60,15 +60,19 @@ def run(stage: str, config: Path, dest: Path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", choices=("roa", "synth", "tune", "tables"), action="append",
+    ap.add_argument("--only", choices=("roa", "synth", "surrogate", "tune", "tables"), action="append",
                     help="run only these stages (repeatable)")
     args = ap.parse_args(argv)
-    stages = args.only or ["roa", "synth", "tune", "tables"]
+    stages = args.only or ["roa", "synth", "surrogate", "tune", "tables"]
     if "roa" in stages:
         for cfg in roa_configs():
             run("roa", cfg, RESULTS / "roa" / cfg.stem)
     if "synth" in stages:
         run("synth", CONFIGS / "hinf_robot.toml", RESULTS / "hinf_robot")
+    if "surrogate" in stages:
+        print("$ python experiments/surrogate_fidelity.py", flush=True)
+        subprocess.run([sys.executable, str(ROOT / "experiments" / "surrogate_fidelity.py")], cwd=ROOT, check=True,
+                       env={**os.environ, "JAXACROBOT_FINGERPRINT": "1"})
     if "tune" in stages:
         for cfg in tune_configs():
             run("tune", cfg, RESULTS / cfg.stem)

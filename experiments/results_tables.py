@@ -201,6 +201,102 @@ def tune_readme(r: Lookup) -> str:
     return "\n".join(rows)
 
 
+def _k(e: dict) -> str:
+    return "[" + ", ".join(f"{v:.2f}".rstrip("0").rstrip(".") for v in e["controller"]["K"]) + "]"
+
+
+def _r(v: float) -> str:
+    return f"{v:.4f}".rstrip("0").rstrip(".")
+
+
+def _minus(v: float, digits: int) -> str:
+    return f"{v:.{digits}f}".replace("-", "−")
+
+
+def _counts(r: Lookup, name: str, design: str, bold: bool = False) -> str:
+    c = [r.tune(name, design, g).split(" / ")[0] for g in ("10deg", "5deg")]
+    return " | ".join(f"**{x}**" if bold else x for x in c)
+
+
+def _lqr_tune(name: str, baselines: dict[str, str]):
+    def table(r: Lookup) -> str:
+        d = r.doc(f"{name}/result.json")
+        rows = ["| design | K | \\|K\\| | 10° | 5° |", "| --- | --- | --- | --- | --- |"]
+        for design, label, bold in (("start", "start, Q = I, R = 1", False),
+                                    ("tuned", f"**tuned** (iteration {d['tuned']['iteration']})", True),
+                                    ("random_search", "random search", False),
+                                    *((f"baseline:{b}", lab, False) for b, lab in baselines.items())):
+            e = _design(d, design)
+            rows.append(f"| {label} | {_k(e)} | {e['gain_norm']:.1f} | {_counts(r, name, design, bold)} |")
+        return "\n".join(rows)
+
+    return table
+
+
+def tune_codesign(r: Lookup) -> str:
+    name = "codesign_wheel"
+    d = r.doc(f"{name}/result.json")
+    cov = d["comparison"]["minimized"]
+    rows = ["| design | r (m) | K | \\|K\\| | 10° | 5° | covers 95 % |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    for design, label, bold in (("start", "start, Q = I, R = 1", False),
+                                ("tuned", f"tuned, gradient (iteration {d['tuned']['iteration']})", False),
+                                ("bisected", "**bisected** (tuned Q, R; exact bisection of r)", True),
+                                ("random_search", "random search", False),
+                                ("baseline:paper_r0.625", "paper, r = 5/8 m", False),
+                                ("baseline:paper_r0.6875", "paper, r = 11/16 m", False),
+                                ("baseline:lqr_QI_R1_r0.75", "Q = I, R = 1 at r = 3/4 m", False)):
+        e = _design(d, design)
+        rv = _r(e["values"]["model.r"])
+        covers = "yes" if cov[design]["covers"]["10deg"] else "no"
+        rows.append(f"| {label} | {f'**{rv}**' if bold else rv} | {_k(e)} | {e['gain_norm']:.1f} | "
+                    f"{_counts(r, name, design, bold)} | {covers} |")
+    return "\n".join(rows)
+
+
+def tune_hinf(r: Lookup) -> str:
+    name = "tune_hinf_cutoffs"
+    d = r.doc(f"{name}/result.json")
+    keys = ("controller.weights.fc1", "controller.weights.fc2", "controller.weights.fh")
+    rows = ["| design | fc1, fc2, fh (Hz) | γ_opt | largest real pole (1/s) | 10° | 5° |",
+            "| --- | --- | --- | --- | --- | --- |"]
+    t, rs = d["tuned"], d["random_search"]
+    for design, label, bold, fmt in (
+            ("start", "start = default cutoffs", False, "g"),
+            ("tuned", f"**tuned** (iteration {t['iteration']}, surrogate {t['surrogate_hard_count']})", True, ".3f"),
+            ("random_search", f"random search (draw {rs['sample']}, surrogate {rs['surrogate_hard_count']})", False,
+             ".3f"),
+            ("baseline:lqr4", "robot LQR, 4 states (ideal-torque design)", False, None),
+            ("baseline:lqr5", "robot LQR, 5 states (lag design, paper's Q, R)", False, None)):
+        e = _design(d, design)
+        cut = "—" if fmt is None else ", ".join(format(e["values"][k], fmt) for k in keys)
+        gam = "—" if fmt is None else f"{e['synthesis']['gamma_opt']:.3f}"
+        rows.append(f"| {label} | {cut} | {gam} | {_minus(e['closed_loop']['max_real_eig'], 2)} | "
+                    f"{_counts(r, name, design, bold)} |")
+    return "\n".join(rows)
+
+
+_FIDELITY_ROWS = {"spong_K": "Spong's K", "spong_QI_R1": "Spong, Q = I, R = 1 (the start)",
+                  "xin_kaneda_K": "Xin–Kaneda's K", "wheel_r0.625_K": "wheel r = 5/8, paper's K",
+                  "wheel_r0.6875_K": "wheel r = 11/16, paper's K", "wheel_r0.75_QI_R1": "wheel r = 3/4, Q = I, R = 1"}
+
+
+def surrogate_fidelity(r: Lookup) -> str:
+    rel = "surrogate_fidelity/result.json"
+    d = r.doc(rel)
+    command = "python experiments/surrogate_fidelity.py"
+    keys = [f"dt{dt:g}_{h:g}s" for dt, h in d["settings"]]
+    rows = ["| design (10° grid) | exact | " + " | ".join(f"dt {dt:g}, {h:g} s" for dt, h in d["settings"]) + " |",
+            "| --- | --- | " + "--- | " * len(keys)]
+    rows[1] = rows[1].rstrip()
+    for name, label in _FIDELITY_ROWS.items():
+        e = d["designs"][name]
+        r._add(f"{name}: exact", command, e["exact"], d["total"], rel)
+        for k in keys:
+            r._add(f"{name}: surrogate {k}", command, e["surrogate"][k], d["total"], rel)
+        rows.append(f"| {label} | {e['exact']} | " + " | ".join(str(e["surrogate"][k]) for k in keys) + " |")
+    return "\n".join(rows)
+
+
 #: name -> (file, renderer)
 TABLES: dict[str, tuple[str, Callable[[Lookup], str]]] = {
     "paper_maps": ("README.md", paper_maps),
@@ -208,6 +304,12 @@ TABLES: dict[str, tuple[str, Callable[[Lookup], str]]] = {
     "hinf_maps": ("README.md", hinf_readme),
     "hinf_maps_all": ("docs/hinf.md", hinf_docs),
     "tune": ("README.md", tune_readme),
+    "tune_lqr_spong": ("docs/tune.md", _lqr_tune("tune_lqr_spong", {"spong1995": "Spong 1995",
+                                                                     "xin_kaneda": "Xin–Kaneda"})),
+    "tune_lqr_wheel": ("docs/tune.md", _lqr_tune("tune_lqr_wheel", {"paper_r0.625": "paper, r = 5/8 m"})),
+    "codesign_wheel": ("docs/tune.md", tune_codesign),
+    "tune_hinf_cutoffs": ("docs/tune.md", tune_hinf),
+    "surrogate_fidelity": ("docs/tune.md", surrogate_fidelity),
 }
 
 _BLOCK = re.compile(r"(<!-- results: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(\n<!-- /results -->)", re.S)
