@@ -1,4 +1,5 @@
-"""Region-of-attraction maps: grids, criteria, the sharded sweep, certificates, rest points, responses."""
+"""Region-of-attraction maps: grids, criteria, the sharded sweep (of one design or a population),
+certificates, rest points, responses."""
 
 from jaxacrobot.roa.certificate import Certificate as Certificate
 from jaxacrobot.roa.certificate import certify as certify
@@ -6,6 +7,8 @@ from jaxacrobot.roa.grid import Grid as Grid
 from jaxacrobot.roa.grid import GridSpec as GridSpec
 from jaxacrobot.roa.grid import make_grid as make_grid
 from jaxacrobot.roa.grid import offsets_deg as offsets_deg
+from jaxacrobot.roa.population import PopulationResult as PopulationResult
+from jaxacrobot.roa.population import sweep_designs as sweep_designs
 from jaxacrobot.roa.response import Response as Response
 from jaxacrobot.roa.response import push_response as push_response
 from jaxacrobot.roa.rest import rest_point as rest_point

@@ -193,18 +193,40 @@ def step_batch(plant, controller, comps, dt):
 def _queue_sweep(steps, chunk, slots, slice_steps, report, sharded, plant, controller, x0s, xi_eq, P, level, q1_star,
                  dt, tol, lim, tag):
     """Run one device's work queue. Returns (status int8 (N,), decided_step int32 (N,))."""
-    n_ic = x0s.shape[0]
     xi0 = jnp.concatenate([x0s, jax.vmap(controller.initial_state)(x0s)], axis=1)
-    n_xi = xi0.shape[1]
     step_all = lambda comps: step_batch(plant, controller, comps, dt)
 
-    def advance(carry, k):
-        xi, first, base = carry
-        xi = step_all(xi)
-        # "beyond the limit at any step": NaN compares False, so test the complement
-        out = ~(jnp.abs(xi[0] - q1_star) <= lim)
-        first = jnp.where((first == _NEVER) & out, base + k + 1, first)
-        return (xi, first, base), None
+    def inside(xi):
+        d = jnp.stack(xi) - xi_eq[:, None]
+        return jnp.einsum("ib,ij,jb->b", d, P, d) <= level
+
+    return run_queue(steps, chunk, slots, slice_steps, report, sharded, lambda idx: (step_all, q1_star, inside), xi0,
+                     tol, lim, tag)
+
+
+def run_queue(steps, chunk, slots, slice_steps, report, sharded, lanes, xi0, tol, lim, tag):
+    """One device's work queue over the closed-loop initial states ``xi0`` (N, n_xi).
+
+    ``lanes(idx)`` gives, for the initial conditions ``idx`` (slots,) now in the slots (``N``
+    for an idle slot), ``(step, q1_star, inside)``: the RK4 step of the slots' states (a tuple
+    of (slots,) components), the link-1 reference ((slots,) or a scalar) and the
+    certificate's test ``inside(components) -> (slots,) bool``. :func:`sweep` runs one design
+    (``lanes`` ignores ``idx``); :func:`jaxacrobot.roa.population.sweep_designs` a population,
+    each slot with its own design. Returns (status int8 (N,), decided_step int32 (N,)).
+    """
+    n_ic = xi0.shape[0]
+    n_xi = xi0.shape[1]
+
+    def advance_with(step_all, q1_star):
+        def advance(carry, k):
+            xi, first, base = carry
+            xi = step_all(xi)
+            # "beyond the limit at any step": NaN compares False, so test the complement
+            out = ~(jnp.abs(xi[0] - q1_star) <= lim)
+            first = jnp.where((first == _NEVER) & out, base + k + 1, first)
+            return (xi, first, base), None
+
+        return advance
 
     # The queue holds every initial condition's current state, its step count and the
     # step it first went beyond the limit, and a ring of the runs waiting for a slot
@@ -215,12 +237,13 @@ def _queue_sweep(steps, chunk, slots, slice_steps, report, sharded, plant, contr
     # behind a drained queue (suspending and resuming changes nothing in a run).
     def body(state):
         xi, count, first, start, idx, ring, head, tail, queue, status, decided, it = state
+        step_all, q1_star, inside_set = lanes(idx)
         # chunk divides the horizon and the slice, and slots start on chunk boundaries,
         # so every slot reaches them exactly at a chunk end
-        (xi, first, _), _ = jax.lax.scan(advance, (xi, first, count), jnp.arange(chunk, dtype=jnp.int32))
+        (xi, first, _), _ = jax.lax.scan(advance_with(step_all, q1_star), (xi, first, count),
+                                         jnp.arange(chunk, dtype=jnp.int32))
         count = count + jnp.int32(chunk)
-        d = jnp.stack(xi) - xi_eq[:, None]
-        inside = jnp.einsum("ib,ij,jb->b", d, P, d) <= level
+        inside = inside_set(xi)
         finite = functools.reduce(jnp.logical_and, [jnp.isfinite(c) for c in xi])
         diverged = (first != _NEVER) | ~finite
         at_end = count >= steps

@@ -24,5 +24,7 @@ from jaxacrobot.tune.surrogate import margins as margins
 from jaxacrobot.tune.variables import Candidate as Candidate
 from jaxacrobot.tune.variables import Parametrization as Parametrization
 from jaxacrobot.tune.variables import Variable as Variable
+from jaxacrobot.tune.verify import ExactCounts as ExactCounts
 from jaxacrobot.tune.verify import exact_count as exact_count
+from jaxacrobot.tune.verify import exact_counts as exact_counts
 from jaxacrobot.tune.verify import full_grid as full_grid

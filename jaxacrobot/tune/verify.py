@@ -5,19 +5,32 @@ with :func:`jaxacrobot.roa.sweep` at the sweep's own step (``DEFAULT_DT``, RK4) 
 paper's criteria, with a :func:`jaxacrobot.roa.certify` certificate for early retirement
 (which leaves the map identical to the full-horizon run), on the plant behind the hard torque
 clip (:class:`~jaxacrobot.model.plant.Saturated`).
+
+:func:`exact_counts` counts a population of candidates (a batch of ``theta``) the same way in
+one sharded program (:func:`jaxacrobot.roa.population.sweep_designs`): realized under ``jit``
+(``vmap`` over the batch; one compiled synthesis at a time for H-infinity designs), each with
+its own grid around its own set point and its own certificate. A candidate whose synthesis
+fails or that violates the gain bound is flagged infeasible and not simulated.
 """
 
 from __future__ import annotations
 
+import functools
 import time
+from typing import Callable, NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
+from jaxacrobot.model.plant import make_plant
 from jaxacrobot.roa.certificate import certify
 from jaxacrobot.roa.grid import GridSpec, make_grid
-from jaxacrobot.roa.sweep import Criteria, sweep
+from jaxacrobot.roa.population import compile_designs_ahead, stack_trees, sweep_designs, tree_slice
+from jaxacrobot.roa.sweep import DEFAULT_DT, Criteria, sweep
+from jaxacrobot.tune.objective import Problem, realize
 
-__all__ = ["exact_count", "full_grid"]
+__all__ = ["exact_count", "full_grid", "ExactCounts", "exact_counts", "realize_batch"]
 
 
 def full_grid(step_deg: float, span_deg: float = 180.0) -> GridSpec:
@@ -53,3 +66,127 @@ def exact_count(plant, controller, x_eq, grid: GridSpec, criteria: Criteria, dt:
     return {"count": int(conv.sum()), "total": int(conv.size), "certified_early": int(res.certified.sum()),
             "sweep_s": round(time.perf_counter() - t0, 3), "converged": conv,
             "q1_offsets_deg": g.q1_offsets_deg, "q2_offsets_deg": g.q2_offsets_deg}
+
+
+class ExactCounts(NamedTuple):
+    """Exact counts of a population of candidates (:func:`exact_counts`); arrays over the D candidates.
+
+    Attributes:
+        count: (D,) int, converged initial conditions; -1 where infeasible.
+        feasible: (D,) bool: synthesis succeeded, finite, gain bound met (these were simulated).
+        ok: (D,) bool, the synthesis succeeded.
+        gain_norm: (D,) ``||direct gain||_2``.
+        values: (D, n_variables) the tuned fields' values.
+        converged: (D, n1, n2) bool maps (all False where infeasible).
+        certified: (D,) bool, the candidate had an early-retirement certificate.
+        total: initial conditions per map.
+        timing_s: ``{"synthesis", "certify", "sweep", "total"}`` (s).
+    """
+
+    count: np.ndarray
+    feasible: np.ndarray
+    ok: np.ndarray
+    gain_norm: np.ndarray
+    values: np.ndarray
+    converged: np.ndarray
+    certified: np.ndarray
+    total: int
+    timing_s: dict
+
+
+@functools.lru_cache(maxsize=16)
+def _realize_fn(problem: Problem, batched: bool) -> Callable:
+    """Jitted ``theta (D, d) -> (hard-clipped plant, controller, ok, gain norm, set point, values)``."""
+    par = problem.parametrization
+
+    def one(th):
+        theta = tuple(th[i] for i in range(len(par.variables)))
+        r = realize(problem, par.candidate_at(theta))
+        plant = problem.constraint.plant(r.plant, smooth=False)
+        K = jnp.ravel(r.controller.direct_gain())
+        x_eq = r.plant.set_point(problem.q1)[0]
+        values = jnp.stack([jnp.asarray(v, dtype=th.dtype) for v in par.values(theta)])
+        return plant, r.controller, r.ok, jnp.sqrt(jnp.sum(K * K)), x_eq, values
+
+    return jax.jit(jax.vmap(one) if batched else one)
+
+
+def realize_batch(problem: Problem, thetas) -> tuple:
+    """``(plants, controllers, ok, gain_norm, x_eq, values)`` of a batch of candidates, stacked.
+
+    ``plants`` are behind the problem's hard torque clip (the exact sweep's plant). One
+    compiled ``vmap`` over the batch; H-infinity designs are synthesized one at a time by one
+    compiled program (no ``vmap`` over ``hinfsyn``, docs/hinf.md).
+    """
+    thetas = np.asarray(thetas, dtype=np.float64)
+    if thetas.ndim != 2 or thetas.shape[1] != len(problem.parametrization.variables):
+        raise ValueError(f"thetas: expected a (D, {len(problem.parametrization.variables)}) array, "
+                         f"got shape {thetas.shape}")
+    if problem.hinf:
+        fn = _realize_fn(problem, False)
+        outs = [jax.tree_util.tree_map(np.asarray, fn(th)) for th in thetas]
+        return tuple(stack_trees([o[k] for o in outs]) for k in range(6))
+    return jax.tree_util.tree_map(np.asarray, _realize_fn(problem, True)(thetas))
+
+
+def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = Criteria(), dt: float = DEFAULT_DT,
+                 *, early_retirement: bool = True, devices: int | None = None) -> ExactCounts:
+    """Exact ROA counts of a batch of candidates in one sharded sweep.
+
+    Args:
+        problem: the tuning problem (its parametrization, constraint, set point and plant).
+        thetas: (D, n_variables) unconstrained coordinates, one row per candidate.
+        grid: the zero-velocity grid, offsets from each candidate's own set point.
+        criteria: the paper's criteria.
+        dt: RK4 step of the sweep (s).
+        early_retirement: certify each feasible candidate (:func:`jaxacrobot.roa.certify`)
+            and retire its runs in the proven set (the map is identical; False: every run to
+            the horizon).
+        devices: devices to shard over (None = all).
+
+    Returns:
+        :class:`ExactCounts`. Infeasible candidates (failed synthesis, non-finite design,
+        gain bound violated) are flagged, not raised, and cost no simulation.
+    """
+    t0 = time.perf_counter()
+    plants, ctrls, ok, norm, x_eq, values = realize_batch(problem, thetas)
+    D = values.shape[0]
+    gmax = problem.constraint.gain_norm_max
+    finite = np.array([all(np.all(np.isfinite(np.asarray(leaf[i]))) for leaf in jax.tree_util.tree_leaves(ctrls))
+                       for i in range(D)])
+    feasible = np.asarray(ok, dtype=bool) & finite & np.isfinite(norm) & (True if gmax is None else norm <= gmax)
+    if not any(v.path.startswith("model") for v in problem.parametrization.variables):
+        # the start's set point, evaluated as the tuning driver evaluates it
+        start = make_plant(problem.parametrization.candidate.model, problem.fidelity)
+        x_eq = np.broadcast_to(np.asarray(start.set_point(problem.q1)[0]), x_eq.shape)
+    x0s = np.stack([make_grid(x_eq[i], grid).x0 for i in range(D)])
+    shape = grid.shape
+    # stand-ins for infeasible candidates (never simulated): a feasible one's parameters, so
+    # that no non-finite value enters the program
+    ref = int(np.argmax(feasible)) if feasible.any() else None
+    if ref is not None and not feasible.all():
+        fix = lambda a: np.where(feasible.reshape((D,) + (1,) * (a.ndim - 1)), a, a[ref])
+        plants, ctrls = jax.tree_util.tree_map(fix, plants), jax.tree_util.tree_map(fix, ctrls)
+    t_synth = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    certs = [None] * D
+    if early_retirement and ref is not None:
+        # the sweep's program compiles in the background while the certificates are proven
+        ahead = compile_designs_ahead(plants, ctrls, x0s, dt=dt, criteria=criteria, devices=devices)
+        for i in np.flatnonzero(feasible):
+            certs[i] = certify(tree_slice(plants, i), tree_slice(ctrls, i), x_eq[i], dt=dt,
+                               tolerance_deg=criteria.tolerance_deg)
+        ahead.exception()  # wait for the compilation (a failure there is raised again by the sweep)
+    t_cert = time.perf_counter() - t1
+    if ref is None:
+        conv = np.zeros((D,) + shape, dtype=bool)
+        t_sweep = 0.0
+    else:
+        res = sweep_designs(plants, ctrls, x0s, dt=dt, criteria=criteria, certificates=certs, active=feasible,
+                            devices=devices)
+        conv, t_sweep = res.converged.reshape((D,) + shape), res.elapsed_s
+    count = np.where(feasible, conv.reshape(D, -1).sum(axis=1), -1)
+    return ExactCounts(count.astype(int), feasible, np.asarray(ok, dtype=bool), np.asarray(norm, dtype=float),
+                       np.asarray(values), conv, np.array([c is not None for c in certs]), int(np.prod(shape)),
+                       {"synthesis": round(t_synth, 3), "certify": round(t_cert, 3), "sweep": round(t_sweep, 3),
+                        "total": round(time.perf_counter() - t0, 3)})
