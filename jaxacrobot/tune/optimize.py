@@ -288,6 +288,7 @@ def optimize(
     exact: Callable[[dict], int] | None = None,
     progress: Callable[[int, int, dict], None] | None = None,
     max_new_iterations: int | None = None,
+    stop: Callable[[int], bool] | None = None,
 ) -> OptimizeResult:
     """Run (or resume) the gradient loop.
 
@@ -300,6 +301,8 @@ def optimize(
         progress: ``progress(k, total, row)`` after every row.
         max_new_iterations: stop (with a checkpoint) after this many new rows; for tests
             and time-boxed sessions.
+        stop: ``stop(k) -> bool`` asked before iteration ``k``; True ends the run there (a
+            wall-clock budget): ``finished`` is False and the best of the rows so far is selected.
 
     Returns:
         :class:`OptimizeResult`.
@@ -325,10 +328,14 @@ def optimize(
     ev_only = evaluate_fn(problem)
     n_total = spec.iterations + 1
     new = 0
+    stopped = False
     for k in range(k0, n_total):
         if max_new_iterations is not None and new >= max_new_iterations:
             if wd is not None:
                 save_checkpoint(wd, key, k, theta, opt_state, lam, rows)
+            break
+        if stop is not None and stop(k):
+            stopped = True
             break
         t0 = time.perf_counter()
         t = temperature_at(spec, k)
@@ -356,5 +363,5 @@ def optimize(
         if wd is not None and (last or (spec.checkpoint_every and (k + 1) % spec.checkpoint_every == 0)):
             save_checkpoint(wd, key, k + 1, theta, opt_state, lam, rows)
     finished = len(rows) == n_total
-    best = select_best(problem, rows) if finished else None
+    best = select_best(problem, rows) if (finished or stopped) and rows else None
     return OptimizeResult(rows, finished, best, None if best is None else theta_of_row(problem, rows[best]))

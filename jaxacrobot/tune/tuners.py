@@ -1,0 +1,558 @@
+"""Tuners at equal cost: every method gets the same wall-clock budget (docs/tune.md, "Tuners").
+
+A run of a method is :func:`run_method`: it starts a :class:`Budget` clock, searches, and
+reports one design, chosen by what the method paid for within the budget (exact counts of the
+training grid, or the gradient loop's surrogate), never by the final recount a benchmark does
+afterwards. Methods:
+
+* ``gradient``: the package's Adam loop on the soft count (:func:`~jaxacrobot.tune.optimize`,
+  the config's ``[optimizer]``), stopped when the next iteration would overrun the budget;
+  the iterate is selected on the surrogate (:func:`~jaxacrobot.tune.optimize.select_best`).
+* ``random``: uniform draws in the variables' box (:meth:`Parametrization.bounds`), feasible
+  ones counted exactly in populations of :data:`POPULATION` (:func:`exact_counts`).
+* ``cmaes``: CMA-ES (the ``cma`` package, its standard settings: default population, bounds
+  handled by its boundary transformation) on the box scaled to the unit cube, started at the
+  start design with ``sigma0 = 0.25``, each generation counted in one population; restarted
+  (same settings, a random point of the box) when its own stopping rules fire.
+* ``nelder_mead``: scipy's bounded Nelder-Mead on the same cube from the start, initial simplex
+  ``0.25`` along every axis (CMA-ES's ``sigma0``), one exact count per new vertex; when it
+  converges it restarts from the best point with half the simplex (random axis signs), and from
+  a seeded random point once the simplex is below 1e-3.
+* ``recommended``: global phase, then gradient refinement. CMA-ES (as ``cmaes``) for
+  :data:`GLOBAL_FRACTION` of the budget; then, from the best :data:`STARTS` distinct designs,
+  line searches along the per-initial-condition normalized ascent direction of the soft count
+  (:func:`~jaxacrobot.tune.refine.normalized_ascent`, temperature annealed 1 -> 0.25 over the
+  phase), geometric step lengths :data:`STEPS` of the unit box, the starts' steps together
+  counted exactly in one population of CMA-ES's size (so no new program compiles); a start moves to
+  its best candidate if it improves (its step scale doubles when the longest step won), else
+  its step scale halves. The design reported is the best exact training count of the whole
+  run. The margin Jacobian's program compiles in the background during the global phase
+  (from its second generation on).
+* ``recommended_no_gradient``: the ablation: the same run with every ascent direction replaced
+  by a random unit direction (no gradient computed or compiled).
+
+Honest accounting: each run's ``wall_s`` includes every compilation (``compile_s`` reports
+their share: JAX's trace, lowering and XLA compile events), every synthesis of an infeasible
+candidate, every gradient and every exact count used to choose. A method starts an evaluation
+only while the elapsed time plus the last evaluation of the same kind fits the budget, so a run
+ends within about one evaluation of it. ``simulations`` counts closed-loop simulations of the
+training grid (surrogate evaluations, with or without gradient, and exact counts of feasible
+candidates).
+
+The exact score a method maximizes: the count of the training grid (``goal.kind = "count"``);
+for ``goal.kind = "minimize"`` ``1 + (hi - v) / (hi - lo)`` for a design that covers the
+coverage (the smaller the variable the better) and ``count / needed`` for one that does not.
+An infeasible candidate scores ``-(1 + excess)`` (the gain bound's relative excess, 9 for a
+failed synthesis), below every feasible one.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import math
+import threading
+import time
+from typing import Callable
+
+import jax
+import numpy as np
+
+from jaxacrobot.roa.grid import GridSpec
+from jaxacrobot.roa.population import _ran as _population_ran
+from jaxacrobot.roa.sweep import _ran as _sweep_ran
+from jaxacrobot.roa.sweep import DEFAULT_DT, Criteria
+from jaxacrobot.tune.objective import Problem
+from jaxacrobot.tune.optimize import OptimizerSpec, optimize, theta_of_row
+from jaxacrobot.tune.refine import evaluate_jacobian, margin_jacobian_fn, normalized_ascent
+from jaxacrobot.tune.verify import ExactCounts, exact_counts, realize_batch
+
+__all__ = ["METHODS", "STOCHASTIC", "ExactSetting", "Budget", "TunerResult", "run_method", "exact_scores",
+           "POPULATION", "GLOBAL_FRACTION", "STARTS", "STEPS", "compile_seconds", "cold_start"]
+
+METHODS = ("recommended", "gradient", "random", "cmaes", "nelder_mead", "recommended_no_gradient")
+#: methods that draw random numbers (run with several seeds)
+STOCHASTIC = frozenset({"recommended", "random", "cmaes", "nelder_mead", "recommended_no_gradient"})
+#: random search: candidates counted per population
+POPULATION = 8
+#: recommended: the share of the budget the global phase gets
+GLOBAL_FRACTION = 0.5
+#: recommended: designs refined from the global phase
+STARTS = 2
+#: recommended: the shortest and longest step of a line search (geometric), in units of the box,
+#: scaled by each start's step scale
+STEPS = (0.004, 0.08)
+_TEMPERATURE = (1.0, 0.25)
+
+
+# ---------------------------------------------------------------- compile-time accounting
+
+_COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration",
+                   "/jax/core/compile/backend_compile_duration")
+_intervals: list = []  # (start, end) perf_counter times of JAX's trace, lowering and compile events
+_compile_lock = threading.Lock()
+_listening = [False]
+
+
+def _on_event(event: str, duration: float, **_kw) -> None:
+    if event in _COMPILE_EVENTS:
+        end = time.perf_counter()
+        with _compile_lock:
+            _intervals.append((end - duration, end))
+
+
+def _listen() -> None:
+    if not _listening[0]:
+        jax.monitoring.register_event_duration_secs_listener(_on_event)
+        _listening[0] = True
+
+
+def compile_seconds(t0: float, t1: float) -> float:
+    """Wall-clock time in ``[t0, t1]`` during which JAX traced, lowered or compiled something
+    (the union of the events' intervals: nested and concurrent events count once)."""
+    with _compile_lock:
+        spans = sorted((max(a, t0), min(b, t1)) for a, b in _intervals if b > t0 and a < t1)
+    total, end = 0.0, -math.inf
+    for a, b in spans:
+        if b <= end:
+            continue
+        total += b - max(a, end)
+        end = b
+    return total
+
+
+class Budget:
+    """A run's wall-clock budget and what it paid for.
+
+    Attributes:
+        seconds: the budget (s).
+        counts: ``{"surrogate_simulations", "gradient_evaluations", "exact_simulations",
+            "candidates", "infeasible"}``.
+    """
+
+    def __init__(self, seconds: float):
+        if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds > 0):
+            raise ValueError(f"budget_s: must be a finite number > 0, got {seconds!r}")
+        _listen()
+        self.seconds = float(seconds)
+        self.t0 = time.perf_counter()
+        self._last: dict = {}
+        self.counts = {"surrogate_simulations": 0, "gradient_evaluations": 0, "exact_simulations": 0,
+                       "candidates": 0, "infeasible": 0}
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def allows(self, kind) -> bool:
+        """Whether an evaluation of ``kind`` fits: the elapsed time plus the last one of that kind,
+        less its compilation (the first of a kind may start at any time before the end)."""
+        return self.elapsed() + self._last.get(kind, 0.0) <= self.seconds
+
+    def spent(self, kind, t_start: float) -> None:
+        """Record an evaluation of ``kind`` that started at ``t_start`` (``time.perf_counter``)."""
+        t1 = time.perf_counter()
+        self._last[kind] = max(0.0, t1 - t_start - compile_seconds(t_start, t1))
+
+    @property
+    def compile_s(self) -> float:
+        return compile_seconds(self.t0, time.perf_counter())
+
+
+@dataclasses.dataclass(frozen=True)
+class ExactSetting:
+    """How a method counts exactly: the training grid, the criteria and the sweep's step.
+
+    Attributes:
+        grid: the training grid (offsets from each candidate's set point).
+        criteria: the paper's criteria.
+        dt: RK4 step of the sweep (s).
+        early_retirement: per-candidate certificates (identical maps, faster).
+        devices: devices to shard over (None = all).
+    """
+
+    grid: GridSpec
+    criteria: Criteria = Criteria()
+    dt: float = DEFAULT_DT
+    early_retirement: bool = True
+    devices: int | None = None
+
+
+@dataclasses.dataclass
+class TunerResult:
+    """One run of one method.
+
+    Attributes:
+        method, seed, budget_s: what ran.
+        theta: the reported design's ``theta`` (None if no feasible design was found).
+        chosen_by: ``"exact training count"`` or ``"surrogate hard count"``.
+        score: the score it was chosen by (the exact score, or the surrogate's hard count).
+        wall_s: the run's wall-clock time, compilations included.
+        compile_s: the share of ``wall_s`` spent tracing, lowering and compiling.
+        simulations: closed-loop simulations of the training grid (surrogate + exact).
+        counts: :attr:`Budget.counts`.
+        trace: ``[elapsed_s, best score so far]`` after every evaluation.
+        info: method details (e.g. the recommended tuner's phases).
+    """
+
+    method: str
+    seed: int
+    budget_s: float
+    theta: tuple | None
+    chosen_by: str
+    score: float | None
+    wall_s: float
+    compile_s: float
+    simulations: int
+    counts: dict
+    trace: list
+    info: dict
+
+
+def exact_scores(problem: Problem, res: ExactCounts) -> np.ndarray:
+    """(D,) the exact score of each candidate (larger is better; see the module docstring)."""
+    gmax = problem.constraint.gain_norm_max
+    excess = np.where(res.ok, 0.0 if gmax is None else np.maximum(0.0, res.gain_norm / gmax - 1.0), 8.0)
+    excess = np.where(np.isfinite(excess), excess, 8.0)
+    infeasible = -(1.0 + excess)
+    if problem.goal.kind == "minimize":
+        par = problem.parametrization
+        i = par.index(problem.goal.variable)
+        var = par.variables[i]
+        need = problem.goal.coverage * res.total
+        v = res.values[:, i]
+        score = np.where(res.count >= need - 1e-9, 1.0 + (var.hi - v) / (var.hi - var.lo), res.count / need)
+    else:
+        score = res.count.astype(float)
+    return np.where(res.feasible, score, infeasible)
+
+
+class _Run:
+    """State shared by the methods: the problem, the budget, the log of exact evaluations."""
+
+    def __init__(self, problem: Problem, exact: ExactSetting, budget: Budget):
+        self.problem, self.exact, self.budget = problem, exact, budget
+        box = np.asarray(problem.parametrization.bounds(), dtype=float)
+        self.lo, self.width = box[:, 0], box[:, 1] - box[:, 0]
+        self.best_theta, self.best_score = None, -math.inf
+        self.trace: list = []
+        self.seen: dict = {}
+
+    def theta_of(self, u) -> np.ndarray:
+        return self.lo + np.clip(np.asarray(u, dtype=float), 0.0, 1.0) * self.width
+
+    def u_of(self, theta) -> np.ndarray:
+        return (np.asarray(theta, dtype=float) - self.lo) / self.width
+
+    def count(self, thetas, drawn: bool = False) -> np.ndarray | None:
+        """Exact scores of a population, or None when it does not fit the budget (``drawn``: the
+        candidates were counted as drawn already)."""
+        thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
+        kind = ("exact", thetas.shape[0])
+        if not self.budget.allows(kind):
+            return None
+        t0 = time.perf_counter()
+        res = exact_counts(self.problem, thetas, self.exact.grid, self.exact.criteria, self.exact.dt,
+                           early_retirement=self.exact.early_retirement, devices=self.exact.devices)
+        self.budget.spent(kind, t0)
+        scores = exact_scores(self.problem, res)
+        c = self.budget.counts
+        c["candidates"] += 0 if drawn else len(scores)
+        c["infeasible"] += int((~res.feasible).sum())
+        c["exact_simulations"] += int(res.feasible.sum())
+        for th, s in zip(thetas, scores):
+            self.seen[tuple(np.round(th, 12))] = float(s)
+            if s > self.best_score:
+                self.best_score, self.best_theta = float(s), th.copy()
+        self.trace.append([round(self.budget.elapsed(), 3), self.best_score])
+        return scores
+
+
+def popsize(d: int) -> int:
+    """CMA-ES's default population for ``d`` variables, ``4 + floor(3 ln d)``."""
+    return 4 + int(3.0 * math.log(d))
+
+
+def _feasible_draws(run: _Run, rng: np.random.Generator, n: int) -> np.ndarray | None:
+    """``n`` uniform draws in the box that meet the constraint (their syntheses count against
+    the budget); every draw for an H-infinity design (a synthesis costs what a count does)."""
+    problem = run.problem
+    d = len(run.lo)
+    if problem.hinf:
+        return run.theta_of(rng.uniform(size=(n, d)))
+    gmax = problem.constraint.gain_norm_max
+    out = []
+    for _ in range(200):
+        if not run.budget.allows(("synthesis", n)):
+            return None
+        t0 = time.perf_counter()
+        th = run.theta_of(rng.uniform(size=(n, d)))
+        _, ctrls, ok, norm, _, _ = realize_batch(problem, th)
+        run.budget.spent(("synthesis", n), t0)
+        keep = np.asarray(ok) & np.isfinite(norm) & (True if gmax is None else np.asarray(norm) <= gmax)
+        run.budget.counts["candidates"] += n
+        run.budget.counts["infeasible"] += int((~keep).sum())
+        out += list(th[keep])
+        if len(out) >= n:
+            return np.asarray(out[:n])
+    return None
+
+
+def _random(run: _Run, seed: int) -> dict:
+    rng = np.random.default_rng(seed)
+    batches = 0
+    while run.budget.allows(("exact", POPULATION)):
+        th = _feasible_draws(run, rng, POPULATION)
+        if th is None:
+            break
+        if run.count(th, drawn=True) is None:
+            break
+        batches += 1
+    return {"populations": batches, "population": POPULATION}
+
+
+def _cma(run: _Run, seed: int, until: float, x0=None, after_first: Callable[[], None] | None = None) -> dict:
+    """CMA-ES on the unit cube until ``until`` seconds of the budget; restarts on its own stops.
+    ``after_first()`` is called once the first generation is counted."""
+    try:
+        import cma
+    except ImportError:  # an optional dependency (the ``bench`` extra)
+        raise ValueError("method: cmaes needs the cma package (pip install jaxacrobot[bench])") from None
+    rng = np.random.default_rng(seed)
+    start = run.u_of(run.problem.parametrization.init()) if x0 is None else np.asarray(x0)
+    gens, restarts = 0, 0
+    while True:
+        es = cma.CMAEvolutionStrategy(np.clip(start, 0.0, 1.0), 0.25,
+                                      {"bounds": [0.0, 1.0], "seed": int(rng.integers(1, 2**31 - 1)), "verbose": -9})
+        while not es.stop():
+            if gens and run.budget.elapsed() >= until:  # the first generation always runs (budget allowing)
+                return {"generations": gens, "restarts": restarts, "popsize": es.popsize}
+            X = es.ask()
+            scores = run.count(run.theta_of(np.asarray(X)))
+            if scores is None:
+                return {"generations": gens, "restarts": restarts, "popsize": es.popsize}
+            es.tell(X, [-float(s) for s in scores])
+            gens += 1
+            if gens == 1 and after_first is not None:
+                after_first()
+        restarts += 1
+        start = rng.uniform(size=len(run.lo))
+
+
+class _Spent(Exception):
+    pass
+
+
+def _nelder_mead(run: _Run, seed: int) -> dict:
+    import scipy.optimize
+
+    d = len(run.lo)
+    rng = np.random.default_rng(seed)
+    x0 = run.u_of(run.problem.parametrization.init())
+    size, restarts, evals = 0.25, 0, 0
+
+    def f(u):
+        nonlocal evals
+        key = tuple(np.round(run.theta_of(u), 12))
+        if key in run.seen:  # a vertex counted already costs nothing
+            return -run.seen[key]
+        scores = run.count(run.theta_of(u)[None])
+        if scores is None:
+            raise _Spent
+        evals += 1
+        return -float(scores[0])
+
+    while run.budget.allows(("exact", 1)):
+        # axis steps of the simplex, pointing inside the cube (random signs on a restart)
+        sign = np.ones(d) if restarts == 0 else rng.choice([-1.0, 1.0], size=d)
+        sign = np.where(x0 + sign * size <= 1.0, sign, -1.0)
+        sign = np.where(x0 + sign * size >= 0.0, sign, 1.0)
+        simplex = np.vstack([x0, x0 + size * np.diag(sign)])
+        try:
+            scipy.optimize.minimize(f, x0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * d,
+                                    options={"initial_simplex": simplex, "xatol": 1e-3, "fatol": 0.5})
+        except _Spent:
+            break
+        restarts += 1
+        # restart from the best point with half the simplex; from a random point once it is tiny
+        size /= 2.0
+        if size < 1e-3 or run.best_theta is None:
+            size, x0 = 0.25, rng.uniform(size=d)
+        else:
+            x0 = run.u_of(run.best_theta)
+    return {"restarts": restarts, "evaluations": evals}
+
+
+def _gradient(run: _Run, spec: OptimizerSpec) -> tuple:
+    problem = run.problem
+    spec = dataclasses.replace(spec, exact_every=0, checkpoint_every=0)
+    last = [0.0]
+
+    def stop(_k):
+        return not run.budget.elapsed() + last[0] <= run.budget.seconds
+
+    def progress(_k, _n, row):
+        t1 = time.perf_counter()  # the iteration's time without its compilation
+        t_it = float(row["elapsed_s"])
+        last[0] = max(0.0, t_it - compile_seconds(t1 - t_it, t1))
+        run.budget.counts["surrogate_simulations"] += 1
+        run.budget.counts["gradient_evaluations"] += int(row.get("grad_finite", "") != "")
+        run.trace.append([round(run.budget.elapsed(), 3), row["hard_count"]])
+
+    res = optimize(problem, spec, progress=progress, stop=stop)
+    theta = None if res.best is None else tuple(float(v) for v in theta_of_row(problem, res.rows[res.best]))
+    score = None if res.best is None else float(res.rows[res.best]["hard_count"])
+    return theta, score, {"iterations": len(res.rows), "configured_iterations": spec.iterations + 1,
+                          "finished": res.finished}
+
+
+def _recommended(run: _Run, seed: int, gradient: bool) -> dict:
+    problem = run.problem
+    d = len(run.lo)
+    rng = np.random.default_rng(seed + 7919)
+    compiling = []
+
+    def compile_jacobian():  # in the background, while the global phase counts
+        if problem in _jacobians:
+            compiling.append(_jacobians[problem])
+            return
+        fn = margin_jacobian_fn(problem)
+        pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="jaxacrobot-jacobian")
+        th0 = np.asarray(problem.parametrization.init(), dtype=np.float64)
+        fut = pool.submit(lambda: fn.lower(th0).compile())
+        pool.shutdown(wait=False)
+        _jacobians[problem] = fut
+        compiling.append(fut)
+
+    info = {"global": _cma(run, seed, GLOBAL_FRACTION * run.budget.seconds,
+                           after_first=compile_jacobian if gradient else None)}
+    info["global"]["best_score"] = run.best_score
+    info["global"]["elapsed_s"] = round(run.budget.elapsed(), 3)
+    if gradient and not compiling:  # the global phase ended within its first generation
+        compile_jacobian()
+    jac = compiling[0].result() if gradient else None
+    # the refinement starts: the best distinct designs counted so far
+    ranked = sorted(((s, k) for k, s in run.seen.items() if math.isfinite(s)), reverse=True)
+    starts = []
+    for s, k in ranked:
+        if s < 0:
+            break
+        if all(np.max(np.abs(run.u_of(k) - run.u_of(t))) > 1e-6 for t, _ in starts):
+            starts.append((np.asarray(k), s))
+        if len(starts) == STARTS:
+            break
+    scale = [1.0] * len(starts)
+    pop = popsize(d)
+    t_phase = run.budget.elapsed()
+    iterations, moves = 0, 0
+    while starts:
+        frac = min(1.0, (run.budget.elapsed() - t_phase) / max(1e-9, run.budget.seconds - t_phase))
+        T = _TEMPERATURE[0] * (_TEMPERATURE[1] / _TEMPERATURE[0]) ** frac
+        dirs = []
+        for th, _ in starts:
+            if gradient:
+                if not run.budget.allows("gradient"):
+                    return {**info, "refine": {"iterations": iterations, "moves": moves, "starts": len(starts)}}
+                t0 = time.perf_counter()
+                mj = evaluate_jacobian(problem, th, jac)
+                run.budget.spent("gradient", t0)
+                run.budget.counts["surrogate_simulations"] += 1
+                run.budget.counts["gradient_evaluations"] += 1
+                u_dir = _constrained(problem, mj, normalized_ascent(mj, T, run.width)[0], run.width)
+            else:
+                v = rng.standard_normal(d)
+                u_dir = v / np.linalg.norm(v)
+            dirs.append(u_dir)
+        # the line searches fill one population of CMA-ES's size (the programs compiled already)
+        sizes = [len(a) for a in np.array_split(np.arange(pop), len(starts))]
+        blocks = [run.theta_of(run.u_of(th) + np.geomspace(*STEPS, n)[:, None] * sc * dv[None, :])
+                  for (th, _), sc, dv, n in zip(starts, scale, dirs, sizes)]
+        cands = np.concatenate(blocks)
+        scores = run.count(cands)
+        if scores is None:
+            break
+        iterations += 1
+        at = 0
+        for j, n in enumerate(sizes):
+            block = scores[at:at + n]
+            b = int(np.argmax(block))
+            if block[b] > starts[j][1]:
+                starts[j] = (cands[at + b], float(block[b]))
+                scale[j] = min(8.0, scale[j] * 2.0) if b == n - 1 else scale[j]
+                moves += 1
+            else:
+                scale[j] = max(1.0 / 16.0, scale[j] / 2.0)
+            at += n
+    return {**info, "refine": {"iterations": iterations, "moves": moves, "starts": len(starts),
+                               "gradient": gradient}}
+
+
+_jacobians: dict = {}  # problem -> Future of its compiled margin Jacobian (cold_start() drops them)
+
+
+def _constrained(problem: Problem, mj, u_dir: np.ndarray, width: np.ndarray) -> np.ndarray:
+    """The ascent direction with its component into an active gain bound removed (within 10 %)."""
+    gmax = problem.constraint.gain_norm_max
+    if gmax is None or mj.gain_norm < 0.9 * gmax:
+        return u_dir
+    n = mj.gain_gradient * width
+    nn = float(np.linalg.norm(n))
+    if not (nn > 0 and np.isfinite(nn)) or u_dir @ n <= 0:
+        return u_dir
+    v = u_dir - (u_dir @ n) / nn**2 * n
+    nv = float(np.linalg.norm(v))
+    return v / nv if nv > 0 else u_dir
+
+
+def cold_start() -> None:
+    """Drop every compiled program of the process, so that the next run pays its compilations
+    as a fresh process would (benchmarks run the methods one after another in one process)."""
+    jax.clear_caches()
+    _jacobians.clear()
+    _population_ran.clear()
+    _sweep_ran.clear()
+
+
+def run_method(problem: Problem, method: str, *, budget_s: float, seed: int, exact: ExactSetting,
+               optimizer: OptimizerSpec = OptimizerSpec(), log: Callable[[str], None] | None = None) -> TunerResult:
+    """One run of ``method`` on ``problem`` within ``budget_s`` seconds (see the module docstring).
+
+    Args:
+        problem: the tuning problem (surrogate, constraint, start, variables and box).
+        method: one of :data:`METHODS`.
+        budget_s: wall-clock budget (s), compilations included.
+        seed: seed of the method's random numbers (deterministic methods ignore it).
+        exact: how exact counts are taken.
+        optimizer: the ``gradient`` method's loop (the config's ``[optimizer]``).
+        log: optional ``log(line)`` at the end.
+
+    Raises:
+        ValueError: an unknown method, a bad budget or seed.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
+    budget = Budget(budget_s)
+    run = _Run(problem, exact, budget)
+    chosen_by = "exact training count"
+    if method == "gradient":
+        theta, score, info = _gradient(run, optimizer)
+        chosen_by = "surrogate hard count"
+    else:
+        if method == "random":
+            info = _random(run, seed)
+        elif method == "cmaes":
+            info = _cma(run, seed, budget.seconds)
+        elif method == "nelder_mead":
+            info = _nelder_mead(run, seed)
+        else:
+            info = _recommended(run, seed, gradient=method == "recommended")
+        theta = None if run.best_theta is None or run.best_score < 0 else tuple(float(v) for v in run.best_theta)
+        score = None if theta is None else run.best_score
+    wall = budget.elapsed()
+    c = budget.counts
+    res = TunerResult(method, seed, budget.seconds, theta, chosen_by, score, round(wall, 3), round(budget.compile_s, 3),
+                      c["surrogate_simulations"] + c["exact_simulations"], dict(c), run.trace, info)
+    if log is not None:
+        log(f"{method} seed {seed}: score {score} in {wall:.1f} s ({res.simulations} simulations)")
+    return res
