@@ -145,14 +145,49 @@ def _cmd_response(args) -> int:
     return 0
 
 
+_TUNE_METHODS = ("recommended", "gradient", "random", "cmaes", "nelder_mead", "recommended_no_gradient")
+
+
+def _tune_method_args(args) -> tuple[str, float, int] | None:
+    """``(method, budget_s, seed)`` of ``tune --method``, validated; None without ``--method``."""
+    import importlib.util
+    import math
+
+    if args.method is None:
+        for flag, value in (("--budget-s", args.budget_s), ("--seed", args.seed)):
+            if value is not None:
+                raise UsageError(f"{flag}: applies with --method")
+        return None
+    if args.method not in _TUNE_METHODS:
+        raise UsageError(f"--method: expected one of {', '.join(_TUNE_METHODS)}, got {args.method!r}")
+    budget = 120.0 if args.budget_s is None else args.budget_s
+    if not (math.isfinite(budget) and budget > 0):
+        raise UsageError(f"--budget-s: must be a finite number of seconds > 0, got {args.budget_s!r}")
+    seed = 0 if args.seed is None else args.seed
+    if seed < 0:
+        raise UsageError(f"--seed: expected an integer >= 0, got {seed}")
+    if args.method in ("cmaes", "recommended", "recommended_no_gradient") and importlib.util.find_spec("cma") is None:
+        raise UsageError(f"--method: {args.method} needs the cma package (pip install 'jaxacrobot[bench]')")
+    return args.method, float(budget), int(seed)
+
+
 def _cmd_tune(args) -> int:
+    method = _tune_method_args(args)
     _setup_jax(sweep_options=False)
-    from jaxacrobot.drivers.tune import TuneSpec, run_tune
+    from jaxacrobot.drivers.tune import TuneSpec, run_method_tune, run_tune
 
     spec = _load(TuneSpec, args.config, args.set)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} exists and is not a directory")
+    if method is not None:
+        with _usage_errors(ValueError):
+            doc, files = run_method_tune(spec, *method)
+        _write(out, files)
+        m = doc["method"]
+        print(f"tune {args.config}: {m['name']} (seed {m['seed']}, {m['wall_s']:.1f} s of {m['budget_s']:g} s, "
+              f"{m['simulations']} simulations): exact count {doc['count'] or 'none found'} -> {args.out}")
+        return 0
     with _usage_errors(ValueError):
         doc = run_tune(spec, out)
     before, after = doc.get("count_before"), doc.get("count_after")
@@ -312,6 +347,11 @@ def _build_parser() -> argparse.ArgumentParser:
     tn = with_set(sub.add_parser("tune", help="gradient-based tuning of a design, verified by exact ROA counts"))
     tn.add_argument("config", help="tuning config (TOML), e.g. experiments/configs/tune_lqr_spong.toml")
     tn.add_argument("--out", required=True, help="output directory: result.json, history.csv, figures")
+    tn.add_argument("--method", default=None,
+                    help="run one tuner within a wall-clock budget instead: " + ", ".join(_TUNE_METHODS)
+                    + " (result.json, trace.csv, config.toml)")
+    tn.add_argument("--budget-s", type=float, default=None, help="with --method: wall-clock budget, s (default 120)")
+    tn.add_argument("--seed", type=int, default=None, help="with --method: the tuner's seed (default 0)")
     tn.set_defaults(func=_cmd_tune)
 
     rep = sub.add_parser("reproduce", help="every paper ROA map (Figs. 2, 3 and the r = 3/4 m LQR)")

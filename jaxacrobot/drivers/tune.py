@@ -79,6 +79,7 @@ from jaxacrobot.tune.objective import Constraint, Goal, HinfSynthesisOptions, Pr
 from jaxacrobot.tune.optimize import OptimizerSpec, optimize, temperature_at, theta_of_row
 from jaxacrobot.tune.search import random_search
 from jaxacrobot.tune.surrogate import SurrogateSpec
+from jaxacrobot.tune.tuners import ExactSetting, run_method
 from jaxacrobot.tune.variables import Candidate, Parametrization, Variable
 from jaxacrobot.tune.verify import exact_count, full_grid
 
@@ -86,7 +87,7 @@ from jaxacrobot.tune.verify import exact_count, full_grid
 RESULT_FORMAT, RESULT_VERSION = "jaxacrobot.tune_result", 2
 
 __all__ = ["TuneSpec", "Baseline", "VerifyOptions", "RandomSearchOptions", "build_problem", "run_tune", "main",
-           "config_key"]
+           "config_key", "exact_setting", "run_method_tune"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -719,6 +720,66 @@ def comparison_table(entries: dict, reported: str, grids: list, goal: Goal, tota
                        "random search did not get")
         out["minimized"] = cmp
     return out
+
+
+# --------------------------------------------------------------------------- one method, one budget
+
+
+def exact_setting(spec: TuneSpec) -> ExactSetting:
+    """How the tuners count exactly: the training grid, the criteria, the sweep's step and devices."""
+    return ExactSetting(spec.grid, spec.criteria, spec.sim.dt, spec.sim.early_retirement, spec.sim.devices or None)
+
+
+def run_method_tune(spec: TuneSpec, method: str, budget_s: float, seed: int) -> tuple[dict, dict]:
+    """One budgeted run of a tuner (:func:`jaxacrobot.tune.tuners.run_method`), then the exact
+    recount of the design it reports on every verification grid (after the budget, not part of it).
+
+    Returns:
+        ``(document, files)``: ``result.json``'s document (``format`` and ``version`` of a tune
+        result, so ``jaxacrobot export`` reads it) and the files to write (``result.json``,
+        ``trace.csv``, ``config.toml``).
+    """
+    problem = build_problem(spec)
+    res = run_method(problem, method, budget_s=budget_s, seed=seed, exact=exact_setting(spec),
+                     optimizer=spec.optimizer)
+    t0 = time.perf_counter()
+    entry = None
+    counts = {}
+    if res.theta is not None:
+        d = _Designs(spec, problem).of_theta(res.theta)
+        entry = _entry(spec, d, {})
+        cache = _Cache(None)
+        for step in spec.verify.grids_deg:
+            gname = _grid_name(step)
+            counts[gname] = _count(cache, spec, gname, d, full_grid(step, spec.verify.span_deg))["count"]
+        entry["count"] = counts
+    span = spec.verify.span_deg
+    doc = {
+        "format": RESULT_FORMAT,
+        "version": RESULT_VERSION,
+        "name": spec.name,
+        "method": {"name": method, "seed": seed, "budget_s": res.budget_s, "chosen_by": res.chosen_by,
+                   "selection_score": res.score, "wall_s": res.wall_s, "compile_s": res.compile_s,
+                   "simulations": res.simulations, **res.counts, "info": res.info},
+        "variables": [dump(v) for v in spec.variable],
+        "found": entry is not None,
+        "values": None if entry is None else entry["values"],
+        "model": None if entry is None else entry["model"],
+        "controller": None if entry is None else entry["controller"],
+        "gain_norm": None if entry is None else entry["gain_norm"],
+        "feasible": None if entry is None else entry["feasible"],
+        "count": counts,
+        "total": {_grid_name(st): maps_total(st, span) for st in spec.verify.grids_deg},
+        "constraint": dump(spec.constraint),
+        "goal": dump(spec.goal),
+        "criteria": {**dump(spec.criteria), "dt": spec.sim.dt, "integrator": "rk4"},
+        "timing_s": {"method_s": res.wall_s, "recount_s": round(time.perf_counter() - t0, 1),
+                     "devices": len(jax.devices()) if not spec.sim.devices else spec.sim.devices,
+                     "backend": jax.default_backend()},
+    }
+    trace = "elapsed_s,best_score\n" + "".join(f"{t},{b}\n" for t, b in res.trace)
+    files = {"result.json": json_bytes(doc), "trace.csv": trace.encode(), "config.toml": to_toml(dump(spec)).encode()}
+    return doc, files
 
 
 def main(config_path, out_dir, *, resume: bool = True, overrides: tuple[str, ...] = ()) -> dict:
