@@ -46,8 +46,9 @@ def test_the_cli_knows_every_method():
 @pytest.mark.parametrize("method", tuners.METHODS)
 def test_every_method_reports_a_feasible_design_within_its_budget(method):
     prob = _problem()
-    if method == "recommended":  # compiles its margin Jacobian (a cold run spends a small budget on it)
-        tuners.run_method(prob, method, budget_s=3.0, seed=0, exact=EXACT)
+    # a first run compiles what the method needs (a cold run may spend a small budget on that
+    # alone, on a loaded machine); the second one is checked
+    tuners.run_method(prob, method, budget_s=3.0, seed=0, exact=EXACT)
     res = tuners.run_method(prob, method, budget_s=6.0, seed=3, exact=EXACT)
     assert res.method == method and res.theta is not None and len(res.theta) == 2
     assert res.simulations >= 1 and res.wall_s > 0
@@ -97,6 +98,20 @@ def test_exact_scores_order_designs_as_the_goal_says():
     s = tuners.exact_scores(co, _counts([20, 20, 19, 5], [True] * 4, [True] * 4, [1.0] * 4,
                                         [[1, 0.8], [1, 0.6], [1, 0.55], [1, 0.51]]))
     assert s[1] > s[0] > 1 > s[2] > s[3] > 0
+
+
+def test_refinement_direction_follows_the_goal():
+    up = np.array([0.6, 0.8])
+    np.testing.assert_array_equal(tuners.goal_direction(_problem(), up), up)
+    p = model.wheeled(0.7)
+    par = Parametrization(Candidate(model=p, controller=LQR()),
+                          (Variable("controller.R"), Variable("model.r", "bounded", 0.5, 0.9)))
+    co = Problem(par, Constraint(gain_norm_max=300.0), Goal("minimize", "model.r", 0.8), _problem().x0s,
+                 SurrogateSpec(0.02, 1.0, 10))
+    d = tuners.goal_direction(co, up)
+    assert d[1] < 0.8 and abs(np.linalg.norm(d) - 1.0) < 1e-12
+    np.testing.assert_allclose(tuners.goal_direction(co, np.zeros(2)), [0.0, -1.0])
+    assert [tuners.popsize(d) for d in (2, 3, 5, 6, 12)] == [6, 7, 8, 9, 11]
 
 
 def test_compile_seconds_count_nested_and_concurrent_events_once(monkeypatch):

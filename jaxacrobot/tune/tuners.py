@@ -22,7 +22,8 @@ afterwards. Methods:
   :data:`GLOBAL_FRACTION` of the budget; then, from the best :data:`STARTS` distinct designs,
   line searches along the per-initial-condition normalized ascent direction of the soft count
   (:func:`~jaxacrobot.tune.refine.normalized_ascent`, temperature annealed 1 -> 0.25 over the
-  phase), geometric step lengths :data:`STEPS` of the unit box, the starts' steps together
+  phase; under ``goal.kind = "minimize"`` plus a unit step down the minimized variable,
+  :func:`goal_direction`), geometric step lengths :data:`STEPS` of the unit box, the starts' steps together
   counted exactly in one population of CMA-ES's size (so no new program compiles); a start moves to
   its best candidate if it improves (its step scale doubles when the longest step won), else
   its step scale halves. The design reported is the best exact training count of the whole
@@ -68,7 +69,8 @@ from jaxacrobot.tune.refine import evaluate_jacobian, margin_jacobian_fn, normal
 from jaxacrobot.tune.verify import ExactCounts, exact_counts, realize_batch
 
 __all__ = ["METHODS", "STOCHASTIC", "ExactSetting", "Budget", "TunerResult", "run_method", "exact_scores",
-           "POPULATION", "GLOBAL_FRACTION", "STARTS", "STEPS", "compile_seconds", "cold_start"]
+           "POPULATION", "GLOBAL_FRACTION", "STARTS", "STEPS", "compile_seconds", "cold_start", "goal_direction",
+           "popsize"]
 
 METHODS = ("recommended", "gradient", "random", "cmaes", "nelder_mead", "recommended_no_gradient")
 #: methods that draw random numbers (run with several seeds)
@@ -457,7 +459,8 @@ def _recommended(run: _Run, seed: int, gradient: bool) -> dict:
                 run.budget.spent("gradient", t0)
                 run.budget.counts["surrogate_simulations"] += 1
                 run.budget.counts["gradient_evaluations"] += 1
-                u_dir = _constrained(problem, mj, normalized_ascent(mj, T, run.width)[0], run.width)
+                u_dir = _constrained(problem, mj, goal_direction(problem, normalized_ascent(mj, T, run.width)[0]),
+                                     run.width)
             else:
                 v = rng.standard_normal(d)
                 u_dir = v / np.linalg.norm(v)
@@ -487,6 +490,18 @@ def _recommended(run: _Run, seed: int, gradient: bool) -> dict:
 
 
 _jacobians: dict = {}  # problem -> Future of its compiled margin Jacobian (cold_start() drops them)
+
+
+def goal_direction(problem: Problem, ascent: np.ndarray) -> np.ndarray:
+    """The refinement's direction in the unit box: the soft count's ascent for ``goal.kind =
+    "count"``; for ``"minimize"`` the sum of that ascent and a unit step down the minimized
+    variable (smaller while covering), normalized."""
+    if problem.goal.kind != "minimize":
+        return ascent
+    down = -np.eye(len(ascent))[problem.parametrization.index(problem.goal.variable)]
+    v = ascent + down
+    n = float(np.linalg.norm(v))
+    return v / n if n > 0 else down
 
 
 def _constrained(problem: Problem, mj, u_dir: np.ndarray, width: np.ndarray) -> np.ndarray:
