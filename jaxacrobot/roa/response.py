@@ -1,5 +1,6 @@
 """Fig. 9-style time responses: the closed loop after a hand-like push."""
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -7,8 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxacrobot.control.controllers import closed_loop
-from jaxacrobot.sim.integrate import rollout
+from jaxacrobot.roa.sweep import step_batch
 
 __all__ = ["Response", "push_response"]
 
@@ -29,6 +29,11 @@ class Response(NamedTuple):
     tau2: np.ndarray
     tau_cmd: np.ndarray
     stays_up: bool
+
+
+@functools.partial(jax.jit, static_argnums=3)
+def _advance(plant, controller, comps, steps, dt):
+    return jax.lax.fori_loop(0, steps, lambda _, c: step_batch(plant, controller, c, dt), comps)
 
 
 def push_response(plant, controller, x_eq, *, push_q1dot: float = 0.5, duration_s: float = 5.0,
@@ -58,10 +63,16 @@ def push_response(plant, controller, x_eq, *, push_q1dot: float = 0.5, duration_
     steps = int(round(duration_s / dt))
     x0 = jnp.asarray(x_eq).at[2].add(push_q1dot)
     xi0 = jnp.concatenate([x0, controller.initial_state(x0)])
-    F = closed_loop(plant, controller)
-    xs = jax.jit(lambda xi: rollout(lambda s, _: F(s), xi, jnp.zeros((steps, 0)), dt))(xi0)
     every = max(1, int(round(sample_s / dt)))
-    xs = xs[::every]
+    # the sweep's own step map (roa.step_batch, a batch of one), advanced one sample at a time
+    # from the host: a small compiled loop instead of one scan over the whole horizon, whose
+    # compile under the CLI's XLA options grew past 24 GB for the robot's loops
+    comps = tuple(xi0[i][None] for i in range(xi0.shape[0]))
+    samples = [comps]
+    for _ in range(steps // every):
+        comps = _advance(plant, controller, comps, every, dt)
+        samples.append(comps)
+    xs = jnp.stack([jnp.concatenate(c) for c in samples])
     tau_cmd = jax.vmap(lambda xi: controller.output(xi[n:], xi[:n]))(xs)
     tau2 = jax.vmap(lambda xi, u: plant.joint_torque(xi[:n], u))(xs, tau_cmd)
     xs = np.asarray(xs)
