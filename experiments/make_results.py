@@ -10,6 +10,7 @@ committed results are current and that the tables equal them (tests/test_results
 
     python experiments/make_results.py              # everything
     python experiments/make_results.py --only roa   # one stage: roa, synth, surrogate, tune, tables
+    python experiments/make_results.py --only tune --config tune_hinf_cutoffs   # one config of a stage
 """
 
 from __future__ import annotations
@@ -62,10 +63,17 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", choices=("roa", "synth", "surrogate", "tune", "tables"), action="append",
                     help="run only these stages (repeatable)")
+    ap.add_argument("--config", action="append", metavar="NAME",
+                    help="of the roa and tune stages, run only these configs (file stem, repeatable)")
     args = ap.parse_args(argv)
+    known = {p.stem for p in roa_configs() + tune_configs()}
+    bad = sorted(set(args.config or ()) - known)
+    if bad:
+        ap.error(f"--config: unknown config {bad[0]!r} (known: {', '.join(sorted(known))})")
+    chosen = (lambda cfgs: [c for c in cfgs if c.stem in args.config]) if args.config else (lambda cfgs: cfgs)
     stages = args.only or ["roa", "synth", "surrogate", "tune", "tables"]
     if "roa" in stages:
-        for cfg in roa_configs():
+        for cfg in chosen(roa_configs()):
             run("roa", cfg, RESULTS / "roa" / cfg.stem)
     if "synth" in stages:
         run("synth", CONFIGS / "hinf_robot.toml", RESULTS / "hinf_robot")
@@ -74,7 +82,7 @@ def main(argv=None) -> int:
         subprocess.run([sys.executable, str(ROOT / "experiments" / "surrogate_fidelity.py")], cwd=ROOT, check=True,
                        env={**os.environ, "JAXACROBOT_FINGERPRINT": "1"})
     if "tune" in stages:
-        for cfg in tune_configs():
+        for cfg in chosen(tune_configs()):
             run("tune", cfg, RESULTS / cfg.stem)
     if "tables" in stages:
         import results_tables
