@@ -25,6 +25,7 @@ import slycot
 
 from jaxacrobot import model
 from jaxacrobot.control.hinf import (
+    BINDING,
     check_assumptions,
     frequency_response,
     hinf_norm,
@@ -42,6 +43,7 @@ from jaxacrobot.control.uncertain import (
     uncertain_linearization,
 )
 from jaxacrobot.control.weights import DEFAULT_ORDERS, Weights, butterworth
+from hinf_suite import SUITE
 
 pytestmark = pytest.mark.filterwarnings("ignore::FutureWarning")  # control.augw uses connect()
 
@@ -111,7 +113,9 @@ def paper(unc):
     # force loop destabilizes fh = 5): its central controller is unstable, which exercises
     # reduce's stable/unstable split on the paper plant.
     P = generalized_plant(unc, Weights(fh=5.0))
-    res = hinfsyn(P, 4, 1)
+    # margin 0.01 (the robot configs' setting and the former default): docs/hinf.md's
+    # reduction table and closed-loop numbers were measured on this controller
+    res = hinfsyn(P, 4, 1, margin=0.01)
     G = generalized_plant_statespace(unc, Weights(fh=5.0))
     _, _, gam_slycot, _ = control.hinfsyn(G, 4, 1)
     return P, res, gam_slycot
@@ -251,7 +255,7 @@ def test_paper_gamma_matches_slycot(paper):
     P, res, gam_slycot = paper
     assert bool(res.ok)
     assert abs(float(res.gamma_opt) / gam_slycot - 1) < 1e-4  # brief: 1 %; observed ~1e-8
-    np.testing.assert_allclose(float(res.gamma), 1.01 * float(res.gamma_opt), rtol=1e-12)
+    np.testing.assert_allclose(float(res.gamma), 1.01 * float(res.gamma_opt), rtol=1e-12)  # margin=0.01
     assert res.controller[0].shape == (19, 19)
 
 
@@ -373,9 +377,11 @@ def test_gradients_match_finite_differences(robot_params, paper):
     """d/d fc1 (weight cutoff) and d/d m2 (plant mass, through the equilibria, the
     linearizations, the midpoint/half-range fit and the plant) of a scalar of the synthesis.
 
-    ``hinfsyn`` without ``gamma`` differentiates the synthesis at the held level
-    gamma = 1.01 gamma_opt; the finite differences evaluate the same pipeline with that
-    gamma fixed. One compiled gradient program serves every call here.
+    ``hinfsyn`` without ``gamma`` differentiates the whole pipeline: gamma_opt moves with
+    the data (implicit derivative at its binding condition) and the controller is built at
+    (1 + margin) gamma_opt. Checked three ways: against central differences of the whole
+    pipeline; the held-level gradient (gamma fixed) against its own central differences;
+    and the chain rule total = held + (1 + margin) dgamma_opt * d(scalar)/d(gamma).
     """
     _, res0, _ = paper
     gamma0 = res0.gamma
@@ -386,24 +392,39 @@ def test_gradients_match_finite_differences(robot_params, paper):
         res = hinfsyn(generalized_plant(unc, Weights(fc1=fc1, fh=5.0)), 4, 1, gamma=gamma)
         return _scalar(res), res.ok
 
-    def optimal(fc1, m2):  # gamma found by bisection, then held
+    def optimal(fc1, m2):  # gamma_opt found by the search, differentiated implicitly
         p = dataclasses.replace(robot_params, m2=m2)
         unc = uncertain_linearization(p, 30 * DEG, 60 * DEG, 7)
-        res = hinfsyn(generalized_plant(unc, Weights(fc1=fc1, fh=5.0)), 4, 1)
-        return _scalar(res), res.ok
+        res = hinfsyn(generalized_plant(unc, Weights(fc1=fc1, fh=5.0)), 4, 1, margin=0.01)
+        return _scalar(res), (res.ok, res.gamma_opt, res.binding)
 
     fc, m2 = 1.0, float(robot_params.m2)
-    (g_fc, g_m2), ok = jax.grad(optimal, argnums=(0, 1), has_aux=True)(fc, m2)
+    (g_fc, g_m2), (ok, _, binding) = jax.grad(optimal, argnums=(0, 1), has_aux=True)(fc, m2)
     assert bool(ok)
-    (h_fc, h_m2), _ = jax.grad(pipeline, argnums=(0, 1), has_aux=True)(fc, m2, gamma0)
-    np.testing.assert_allclose([float(g_fc), float(g_m2)], [float(h_fc), float(h_m2)], rtol=1e-12)
-    f = lambda a, b: float(pipeline(a, b, gamma0)[0])
+    print("binding:", BINDING[int(binding)])
+    f = lambda a, b: float(optimal(a, b)[0])
     h1, h2 = 1e-4, 1e-5
     fd_fc = (f(fc + h1, m2) - f(fc - h1, m2)) / (2 * h1)
     fd_m2 = (f(fc, m2 + h2) - f(fc, m2 - h2)) / (2 * h2)
-    print(f"d/dfc1: grad {float(g_fc):.8g} FD {fd_fc:.8g}; d/dm2: grad {float(g_m2):.8g} FD {fd_m2:.8g}")
-    assert abs(float(g_fc) / fd_fc - 1) < 1e-2  # brief: 1 %
-    assert abs(float(g_m2) / fd_m2 - 1) < 1e-2
+    print(f"total: d/dfc1 grad {float(g_fc):.8g} FD {fd_fc:.8g}; d/dm2 grad {float(g_m2):.8g} FD {fd_m2:.8g}")
+    # FD truncation and the search's gamma_opt (extrapolated to ~1e-12) leave ~1e-6 here
+    assert abs(float(g_fc) / fd_fc - 1) < 1e-4
+    assert abs(float(g_m2) / fd_m2 - 1) < 1e-4
+    # the held level: gamma fixed at the result's gamma
+    (h_fc, h_m2), _ = jax.grad(pipeline, argnums=(0, 1), has_aux=True)(fc, m2, gamma0)
+    fh = lambda a, b: float(pipeline(a, b, gamma0)[0])
+    fdh_fc = (fh(fc + h1, m2) - fh(fc - h1, m2)) / (2 * h1)
+    fdh_m2 = (fh(fc, m2 + h2) - fh(fc, m2 - h2)) / (2 * h2)
+    assert abs(float(h_fc) / fdh_fc - 1) < 1e-4
+    assert abs(float(h_m2) / fdh_m2 - 1) < 1e-4
+    # chain rule: total = held + (1 + margin) dgamma_opt/dtheta * d(scalar)/d(gamma)
+    (dg_fc, dg_m2) = jax.grad(lambda a, b: optimal(a, b)[1][1], argnums=(0, 1))(fc, m2)
+    d_gamma, _ = jax.grad(lambda g: pipeline(fc, m2, g), has_aux=True)(gamma0)
+    np.testing.assert_allclose(
+        [float(g_fc), float(g_m2)],
+        [float(h_fc) + 1.01 * float(dg_fc) * float(d_gamma), float(h_m2) + 1.01 * float(dg_m2) * float(d_gamma)],
+        rtol=1e-8,
+    )
     # traced data never raise: an infeasible gamma under grad gives ok=False (NaN results)
     _, bad = jax.grad(pipeline, argnums=(0, 1), has_aux=True)(fc, m2, 0.5 * gamma0)
     assert not bool(bad)
@@ -547,3 +568,93 @@ def test_hinf_norm_matches_ab13dd():
         sys = (A, rng.normal(size=(n, 2)), rng.normal(size=(3, n)), rng.normal(size=(3, 2)))
         np.testing.assert_allclose(hinf_norm(sys)[0], _ab13dd(sys), rtol=1e-7)
     assert hinf_norm((np.eye(1), np.ones((1, 1)), np.ones((1, 1)), np.zeros((1, 1))))[0] == math.inf
+
+
+# ---------------------------------------------------------------------------------------
+# The suite against SB10AD (tests/hinf_suite.py)
+# ---------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", list(SUITE))
+def test_suite_against_sb10ad(name):
+    """Every suite plant: a controller (no failure), its closed-loop norm (measured
+    independently) never above the returned gamma and within 0.1 % of SB10AD's. Where
+    SB10AD's own closed loop is unstable (it returns such loops on a few plants) its gamma is
+    the reference."""
+    G, nmeas, ncon = SUITE[name]()
+    _, cl_sb, gam_sb, _ = control.hinfsyn(G, nmeas, ncon)
+    norm_sb, _ = hinf_norm(cl_sb)
+    ref = norm_sb if math.isfinite(norm_sb) else gam_sb
+    res = hinfsyn(G, nmeas, ncon)
+    assert bool(res.ok)
+    assert BINDING[int(res.binding)] not in ("none",)
+    norm, _ = hinf_norm(res.closed_loop)
+    assert _max_re(res.closed_loop[0]) < 0
+    assert norm <= float(res.gamma) * (1 + 1e-8)
+    assert norm <= 1.001 * ref + 1e-12, (norm, ref)
+    assert abs(float(res.gamma_opt) - gam_sb) <= 1e-3 * gam_sb + 1e-5
+
+
+def test_infeasible_level_names_the_condition():
+    """Below gamma_opt the error names the failing condition and by how much."""
+    G, nmeas, ncon = SUITE["stiff_7dec"]()
+    res = hinfsyn(G, nmeas, ncon)
+    with pytest.raises(ValueError, match="not achievable .*(coupling|X_inf|Y_inf)"):
+        hinfsyn(G, nmeas, ncon, gamma=0.9 * float(res.gamma_opt))
+    c = hinfsyn(G, nmeas, ncon, gamma=1.1 * float(res.gamma_opt)).conditions
+    assert bool(c.feasible) and c.failures() == []
+
+
+# ---------------------------------------------------------------------------------------
+# The total derivative of gamma_opt
+# ---------------------------------------------------------------------------------------
+
+DERIVATIVE_PLANTS = ["sb10ad_doc", "augw", "random_unstable_1", "random_stable_2", "stiff_5dec", "damped_1e-2"]
+
+
+def _direction(P, seed):
+    """A random direction in the plant's (A, B, C, D), scaled to each matrix."""
+    rng = np.random.default_rng(seed)
+    return tuple(rng.normal(size=M.shape) * (np.max(np.abs(M)) + 1e-3) for M in P)
+
+
+@pytest.mark.parametrize("name", DERIVATIVE_PLANTS)
+def test_gamma_opt_total_derivative(name):
+    """d gamma_opt and d(closed-loop scalar) along a random plant direction, against central
+    differences of the whole pipeline (plant -> gamma_opt -> controller -> closed loop)."""
+    G, nmeas, ncon = SUITE[name]()
+    P = tuple(np.asarray(M, dtype=float) for M in (G.A, G.B, G.C, G.D))
+    dP = _direction(P, 7)
+
+    def run(t):
+        Pt = tuple(M + t * dM for M, dM in zip(P, dP))
+        r = hinfsyn(Pt, nmeas, ncon, rtol=1e-12, check=False)
+        return r.gamma_opt, _scalar(r), r.binding
+
+    (g0, s0, b0), (dg, ds, _) = jax.jvp(run, (0.0,), (1.0,))
+    assert BINDING[int(b0)] != "several"
+    h = 1e-6
+    gp, sp, _ = run(h)
+    gm, sm, _ = run(-h)
+    fd_g = (float(gp) - float(gm)) / (2 * h)
+    fd_s = (float(sp) - float(sm)) / (2 * h)
+    print(name, BINDING[int(b0)], float(dg), fd_g, float(ds), fd_s)
+    assert abs(float(dg) - fd_g) <= 1e-4 * abs(fd_g), (float(dg), fd_g)
+    assert abs(float(ds) - fd_s) <= 1e-4 * abs(fd_s), (float(ds), fd_s)
+    # against SB10AD-based finite differences of gamma_opt (its bisection tolerance limits these)
+    if name in ("sb10ad_doc", "random_stable_2"):
+        hs = 1e-3
+        gam = lambda t: control.hinfsyn(control.ss(*(M + t * dM for M, dM in zip(P, dP))), nmeas, ncon)[2]
+        fd_sb = (gam(hs) - gam(-hs)) / (2 * hs)
+        assert abs(float(dg) - fd_sb) <= 1e-2 * abs(fd_sb), (float(dg), fd_sb)
+
+
+def test_gamma_opt_gradient_under_vmap(unc):
+    """vmap of grad(gamma_opt) over cutoff settings equals the per-setting gradients."""
+    fcs = jnp.array([0.5, 1.0, 2.0])
+    g = lambda fc: hinfsyn(generalized_plant(unc, Weights(fc1=fc, fh=5.0)), 4, 1).gamma_opt
+    batched = jax.jit(jax.vmap(jax.grad(g)))(fcs)
+    assert bool(jnp.all(jnp.isfinite(batched)))
+    one = jax.jit(jax.grad(g))
+    for k in range(3):
+        np.testing.assert_allclose(float(batched[k]), float(one(fcs[k])), rtol=1e-8)

@@ -370,7 +370,7 @@ def test_hinf_config_round_trip():
 
 
 @functools.cache
-def _hinf_problem(fh=2.0, gamma=None, span=10, step=10, dt=0.0025, horizon=1.0, chunk=40):
+def _hinf_problem(fh=2.0, gamma=None, span=10, step=10, dt=0.0025, horizon=1.0, chunk=40, rtol=1e-4):
     """The robot at 45 deg on the torque-lag plant, its H-infinity cutoffs tuned (fc1, fc2, fh),
     a small grid around the set point; ``gamma`` fixed (no bisection) or None."""
     p = model.robot()
@@ -380,7 +380,7 @@ def _hinf_problem(fh=2.0, gamma=None, span=10, step=10, dt=0.0025, horizon=1.0, 
     x5 = np.asarray(model.TorqueLagPlant(p).lift(x4, tau))
     x0s = make_grid(x5, GridSpec((-span, span, step), (-span, span, step))).x0
     return Problem(par, Constraint(), Goal(), x0s, SurrogateSpec(dt, horizon, chunk), q1=math.radians(45.0),
-                   fidelity="lag", synthesis=HinfSynthesisOptions((0.5, 50.0), 1e-4, gamma))
+                   fidelity="lag", synthesis=HinfSynthesisOptions((0.5, 50.0), rtol, gamma))
 
 
 def test_hinf_surrogate_gradient_matches_central_differences():
@@ -398,6 +398,22 @@ def test_hinf_surrogate_gradient_matches_central_differences():
     assert scale > 1e-4
     for i, fd in enumerate(central_differences(f, theta, T, lam, h=1e-5)):
         assert abs(float(g[i]) - fd) <= 1e-5 * scale, (prob.parametrization.names[i], float(g[i]), fd)
+
+
+def test_hinf_surrogate_total_gradient_matches_central_differences():
+    # gamma searched (no fixed level): the gradient includes d gamma_opt / d cutoffs (the
+    # implicit derivative at the binding condition). rtol 1e-12 so that central differences
+    # resolve gamma_opt itself.
+    prob = _hinf_problem(rtol=1e-12)
+    theta = tuple(np.asarray(v) for v in prob.parametrization.init())
+    T, lam = np.asarray(5.0), np.zeros(0)
+    f = evaluate_fn(prob)
+    ev, g = value_and_grad_fn(prob, "forward")(theta, T, lam)
+    assert bool(ev.ok)
+    scale = max(abs(float(v)) for v in g)
+    assert scale > 1e-4
+    for i, fd in enumerate(central_differences(f, theta, T, lam, h=1e-5)):
+        assert abs(float(g[i]) - fd) <= 1e-4 * scale, (prob.parametrization.names[i], float(g[i]), fd)
 
 
 def test_hinf_no_nan_on_unstable_and_failed_designs():

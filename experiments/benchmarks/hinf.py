@@ -22,7 +22,10 @@ differ by more than 1e-3 it computes each closed loop's H-infinity norm independ
 (``hinf_norm``) to show which level is achieved (SB10AD has returned levels its own
 controller does not achieve). Prints
 one JSON line. Run from the repository root: ``python experiments/benchmarks/hinf.py``
-(``--settings-per-axis 2`` for a quick 16-plant run).
+(``--settings-per-axis 2`` for a quick 16-plant run). It also runs the plant suite of
+tests/hinf_suite.py against SB10AD (``"suite"``: per plant the gamma difference, the
+closed-loop norm difference, the warm time per synthesis next to SB10AD's, and the failure
+count; ``--no-suite`` skips it).
 """
 
 import os
@@ -58,13 +61,14 @@ def main():
     ap.add_argument("--settings-per-axis", type=int, default=4, help="grid points per cutoff (4 -> 256)")
     ap.add_argument("--repeats", type=int, default=5, help="warm repetitions of the single synthesis")
     ap.add_argument("--chunk", type=int, default=32, help="vmap chunk size (0: one vmap over all)")
+    ap.add_argument("--no-suite", dest="suite", action="store_false", help="skip the plant suite")
     args = ap.parse_args()
 
     jax.config.update("jax_enable_x64", True)
     import control
 
     from jaxacrobot import model
-    from jaxacrobot.control.hinf import hinfsyn
+    from jaxacrobot.control.hinf import hinf_norm, hinfsyn
     from jaxacrobot.control.uncertain import generalized_plant, uncertain_linearization
     from jaxacrobot.control.weights import Weights
 
@@ -123,7 +127,7 @@ def main():
     rel = np.abs(g_jax / g_ref - 1)
     # Where the two disagree, an independent norm (Bruinsma-Steinbuch) of each closed loop
     # says which gamma is achieved: SB10AD has returned levels its own controller misses.
-    from jaxacrobot.control.hinf import hinf_norm, lower_lft
+    from jaxacrobot.control.hinf import lower_lft
 
     disagree = []
     for i in np.nonzero(rel > 1e-3)[0]:
@@ -139,6 +143,9 @@ def main():
     agree = np.ones(len(grid), bool)
     for d in slycot_wrong:
         agree[[i for i in range(len(grid)) if np.allclose(grid[i], d["fc1_fc2_fh_fn"], rtol=1e-3)]] = False
+    # --- the plant suite (tests/hinf_suite.py) against SB10AD ------------------------
+    suite = _suite(args.repeats, hinfsyn, hinf_norm, control) if args.suite else None
+
     out = {
         "benchmark": "hinf",
         "plant": "robot() linearized at 30..60 deg, default weights (19 states)",
@@ -171,7 +178,52 @@ def main():
             "gamma_range": [float(np.min(g_jax)), float(np.max(g_jax))],
         },
     }
+    if suite is not None:
+        out["suite"] = suite
     print(json.dumps(out))
+
+
+def _suite(repeats, hinfsyn, hinf_norm, control):
+    """Per suite plant: gamma_opt and the closed-loop norm (independently measured) next to
+    SB10AD's, the time per synthesis (jitted, warm median) next to SB10AD's, and the failures
+    (no controller, or a closed-loop norm above the returned gamma or more than 0.1 % above
+    SB10AD's; SB10AD's gamma is the reference where its own loop is unstable)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests"))
+    from hinf_suite import SUITE
+
+    rows, failures = {}, 0
+    for name, make in SUITE.items():
+        G, nmeas, ncon = make()
+        P = tuple(np.asarray(M, dtype=float) for M in (G.A, G.B, G.C, G.D))
+        box = {}
+
+        def sb():
+            box["sb"] = control.hinfsyn(G, nmeas, ncon)
+
+        t_sb = _median_time(sb, repeats)
+        _, cl_sb, gam_sb, _ = box["sb"]
+        norm_sb = hinf_norm(cl_sb)[0]
+        ref = norm_sb if math.isfinite(norm_sb) else gam_sb
+        syn = jax.jit(lambda A, B, C, D, nm=nmeas, nc=ncon: hinfsyn((A, B, C, D), nm, nc, check=False))
+        row = {"n": int(G.nstates), "gamma_sb10ad": float(gam_sb), "sb10ad_closed_loop_stable": math.isfinite(norm_sb)}
+        try:
+            r = jax.block_until_ready(syn(*P))
+            t_jax = _median_time(lambda: jax.block_until_ready(syn(*P)), repeats)
+            norm = hinf_norm(r.closed_loop)[0] if bool(r.ok) else math.inf
+            fail = not (bool(r.ok) and norm <= float(r.gamma) * (1 + 1e-8) and norm <= 1.001 * ref + 1e-12)
+            row.update(gamma_opt=float(r.gamma_opt), gamma_rel_diff=float(float(r.gamma_opt) / gam_sb - 1),
+                       closed_loop_norm_rel_diff=float(norm / ref - 1) if ref > 1e-9 else float(norm - ref),
+                       jax_warm_s=round(t_jax, 5), sb10ad_s=round(t_sb, 5), failed=fail)
+        except Exception as e:  # a failure is counted, not fatal
+            fail = True
+            row.update(error=str(e)[:200], failed=True, sb10ad_s=round(t_sb, 5))
+        failures += int(fail)
+        rows[name] = row
+    return {"plants": rows, "failures": failures, "count": len(rows),
+            "max_abs_gamma_rel_diff": max(abs(r.get("gamma_rel_diff", math.inf)) for r in rows.values())}
 
 
 if __name__ == "__main__":

@@ -23,19 +23,33 @@ Method (Zhou, Doyle & Glover 1996, ch. 17; Glover & Doyle 1988; Safonov, Limebee
    each solved as ``A^T X + X A - X G X + Q = 0`` with indefinite ``G`` by
    :func:`jaxacrobot.control.riccati.solve_are`.
 4. *Feasibility* of ``gamma`` (ZDG Thm 17.1): condition (i), ``X`` and ``Y`` stabilizing
-   (``solve_are`` ok flags) and positive semidefinite, ``rho(X Y) < gamma^2``.
+   and positive semidefinite, ``rho(X Y) < gamma^2``, each measured in the Riccati
+   solver's balanced coordinates (:class:`HinfConditions`): a solve counts as stabilizing
+   when its relative residual *or* the backward error of its invariant subspace is small
+   (a solution at rounding level of zero has a meaningless relative residual), its closed
+   loop is off the imaginary axis relative to each eigenvalue's own modulus (a stiff
+   plant's slow weight pole is tiny next to the Hamiltonian's norm, not on the axis), and
+   near a blow-up of ``X`` the PSD test reads ``X^-1`` from the same subspace. ``Q`` of the
+   Y (X) equation is exactly 0 when ``D21`` (``D12``) is square, and is set so.
 5. *gamma-iteration*: bisection on ``log gamma`` between ``max(gamma_min, bound (i))`` and
    ``gamma_max`` with a fixed number of steps (``lax.fori_loop``), so it jits and vmaps.
+   The loop records which condition fails just below the result (``HinfResult.binding``)
+   and, where the test fails early near a blow-up, extrapolates that condition's distance
+   to its zero.
 6. *Central controller* (``Q = 0`` in the parametrization) at
-   ``gamma = (1 + margin) gamma_opt``; near ``gamma_opt`` the central controller becomes
-   ill conditioned (``I - Y X / gamma^2`` nearly singular), hence the margin.
+   ``gamma = (1 + margin) gamma_opt`` (default margin 1e-4).
 
-Differentiation: ``gamma_opt`` is found with ``lax.stop_gradient`` on the data, so
-gradients of a result are those of the synthesis at the *held* level
-``gamma = (1 + margin) gamma_opt`` (the dependence of ``gamma_opt`` on the data is not
-differentiated). They flow through the Riccati solutions (implicit function theorem in
-``solve_are``), the scalings and the controller formulas, and equal the derivatives of
-``hinfsyn(P, ..., gamma=g)`` with ``g`` fixed at the result's ``gamma``.
+Differentiation: ``gamma_opt`` has a total derivative (``custom_jvp`` of the search). At
+``gamma_opt`` the binding condition ``phi(theta, gamma) = 0`` holds, so
+``d gamma_opt = -phi_theta dtheta / phi_gamma`` (implicit function theorem): ``phi`` is
+``rho(X Y) - gamma^2`` (coupling; eigenvector perturbation with the Riccati tangents),
+the vanishing eigenvalue of ``X^-1`` or ``Y^-1`` (PSD lost through infinity), a
+Hamiltonian eigenvalue pair colliding on the imaginary axis, or condition (i). Where two
+conditions bind at once (``BINDING[binding] == "several"``) ``gamma_opt`` is not
+differentiable and its tangent is NaN, never a silent zero; on the ``gamma_min`` floor it
+is 0. The controller is built at ``(1 + margin) gamma_opt`` with that level traced, so its
+derivative includes ``d gamma_opt``; the rest flows through the Riccati solutions
+(implicit function theorem in ``solve_are``), the scalings and the controller formulas.
 
 References:
     K. Glover, J. C. Doyle, "State-space formulae for all stabilizing controllers that
@@ -62,9 +76,11 @@ import numpy as np
 from jax import lax
 
 from jaxacrobot._types import Array
-from jaxacrobot.control.riccati import _float_dtype, solve_are
+from jaxacrobot.control.riccati import _balanced, _float_dtype, _solve_are_info
 
 __all__ = [
+    "BINDING",
+    "HinfConditions",
     "HinfResult",
     "hinfsyn",
     "check_assumptions",
@@ -98,6 +114,10 @@ class HinfResult(NamedTuple):
             numerically) and the closed loop is stable.
         X: (n, n) the ``X_inf`` Riccati solution at ``gamma`` (of the scaled problem).
         Y: (n, n) the ``Y_inf`` Riccati solution at ``gamma``.
+        binding: () int32, which condition fixes ``gamma_opt``: ``BINDING[binding]``
+            (``"coupling"``, ``"x_hamiltonian"``, ... ``"several"`` where two bind at once and
+            ``gamma_opt`` has no derivative, ``"none"`` when ``gamma`` was given).
+        conditions: :class:`HinfConditions` at ``gamma``, each with how well it holds.
     """
 
     gamma: Array
@@ -107,6 +127,8 @@ class HinfResult(NamedTuple):
     ok: Array
     X: Array
     Y: Array
+    binding: Array
+    conditions: "HinfConditions"
 
     def to_statespace(self):
         """The controller as a ``control.StateSpace`` (python-control)."""
@@ -331,18 +353,28 @@ def _gamma_lower_bound(s: _Scaled) -> Array:
     return jnp.maximum(jnp.linalg.norm(s.Pu @ D11, 2), jnp.linalg.norm(D11 @ s.Pv, 2))
 
 
-class _Riccatis(NamedTuple):
-    X: Array
-    Y: Array
-    F: Array  # (m, n)
-    L: Array  # (n, p)
-    ok: Array  # both stabilizing (solve_are's flags)
+class _AREData(NamedTuple):
+    """The X and Y Riccati equations at one ``gamma``, stacked (index 0: X, 1: Y).
+
+    Each is ``A^T P + P A - P G P + Q = 0`` (the Y equation in its transposed, X-like
+    form), plus the factors that give ``F`` and ``L`` from the solutions.
+    """
+
+    A: Array  # (2, n, n)
+    G: Array  # (2, n, n)
+    Q: Array  # (2, n, n)
+    RiD1C1: Array  # (m, n): R^-1 D1o^T C1
+    RiBt: Array  # (m, n): R^-1 B^T
+    RtDB1: Array  # (p, n): Rt^-1 Do1 B1^T
+    RtC: Array  # (p, n): Rt^-1 C
 
 
-def _riccatis(s: _Scaled, gamma, are_kwargs) -> _Riccatis:
+def _are_data(s: _Scaled, gamma) -> _AREData:
+    """ZDG (17.3): ``X = Ric(H_inf)``, ``Y = Ric(J_inf)`` with general ``D11`` (pure data, no solve)."""
     pl = s.pl
     A, B1, B2, C1, C2, D11, D12, D21 = pl.A, pl.B1, pl.B2, pl.C1, pl.C2, pl.D11, pl.D12, pl.D21
     dt = A.dtype
+    n = A.shape[0]
     m1, m2 = B1.shape[1], B2.shape[1]
     p1, p2 = C1.shape[0], C2.shape[0]
     g2 = gamma**2
@@ -356,30 +388,113 @@ def _riccatis(s: _Scaled, gamma, are_kwargs) -> _Riccatis:
     Rt = Do1 @ Do1.T - g2 * jnp.diag(Jp)
     # X: H_inf = [A 0; -C1'C1 -A'] - [B; -C1'D1o] R^-1 [D1o'C1, B'] (ZDG 17.1)
     RiS = jnp.linalg.solve(R, jnp.concatenate([D1o.T @ C1, B.T], axis=1))  # R^-1 [D1o'C1, B']
-    RiD1C1, RiBt = RiS[:, : A.shape[0]], RiS[:, A.shape[0]:]
+    RiD1C1, RiBt = RiS[:, :n], RiS[:, n:]
     Ax = A - B @ RiD1C1
     Gx = B @ RiBt
     Qx = C1.T @ C1 - (C1.T @ D1o) @ RiD1C1
     # Y: J_inf = [A' 0; -B1B1' -A] - [C'; -B1Do1'] Rt^-1 [Do1B1', C]
     RtS = jnp.linalg.solve(Rt, jnp.concatenate([Do1 @ B1.T, C], axis=1))
-    RtDB1, RtC = RtS[:, : A.shape[0]], RtS[:, A.shape[0]:]
+    RtDB1, RtC = RtS[:, :n], RtS[:, n:]
     Ay = A.T - C.T @ RtDB1
     Gy = C.T @ RtC
     Qy = B1 @ B1.T - (B1 @ Do1.T) @ RtDB1
-    # Both equations in one batched solve: one Riccati solver in the compiled program.
-    rr = jax.vmap(lambda a, g, q: solve_are(a, g, q, **are_kwargs))(
-        jnp.stack([Ax, Ay]), jnp.stack([Gx, Gy]), jnp.stack([Qx, Qy])
+    sym = lambda M: 0.5 * (M + M.T)
+    # With D21 square (as many measurements as disturbances) Rt^-1 Do1 = [0; D21^-T], so
+    # Qy = B1 (I - Do1' Rt^-1 Do1) B1' is exactly 0 for every gamma; formed as a
+    # difference it is a rounding residue, which the Y equation (often stiff: weight poles
+    # near the imaginary axis) can amplify into a visibly indefinite Y. Likewise Qx = 0
+    # for square D12. Both are static shape facts.
+    if m1 == p2:
+        Qy = jnp.zeros_like(Qy)
+    if p1 == m2:
+        Qx = jnp.zeros_like(Qx)
+    return _AREData(
+        A=jnp.stack([Ax, Ay]), G=jnp.stack([sym(Gx), sym(Gy)]), Q=jnp.stack([sym(Qx), sym(Qy)]),
+        RiD1C1=RiD1C1, RiBt=RiBt, RtDB1=RtDB1, RtC=RtC,
     )
+
+
+class _Riccatis(NamedTuple):
+    X: Array
+    Y: Array
+    F: Array  # (m, n)
+    L: Array  # (n, p)
+    ok: Array  # (2,) solve_are's flags of X and Y
+    residual: Array  # (2,) their relative residuals
+    backward_error: Array  # (2,) subspace backward errors (balanced coordinates)
+    Z: Array  # (2, n, n) X^-1 and Y^-1 from the invariant subspaces (no derivative)
+    z_rcond: Array  # (2,) reciprocal condition of those (small: X or Y singular)
+
+
+def _riccatis(s: _Scaled, gamma, are_kwargs, d: _AREData | None = None) -> _Riccatis:
+    d = _are_data(s, gamma) if d is None else d
+    # Both equations in one batched solve: one Riccati solver in the compiled program.
+    rr, bres, Z, rcond = jax.vmap(lambda a, g, q: _solve_are_info(a, g, q, inverse=True, **are_kwargs))(
+        d.A, d.G, d.Q)
     X, Y = rr.X[0], rr.X[1]
-    F = -(RiD1C1 + RiBt @ X)  # -R^-1 (D1o'C1 + B'X)
-    L = -(RtDB1.T + Y @ RtC.T)  # -(B1 Do1' + Y C') Rt^-1  (Rt symmetric)
-    return _Riccatis(X=X, Y=Y, F=F, L=L, ok=rr.ok[0] & rr.ok[1])
+    F = -(d.RiD1C1 + d.RiBt @ X)  # -R^-1 (D1o'C1 + B'X)
+    L = -(d.RtDB1.T + Y @ d.RtC.T)  # -(B1 Do1' + Y C') Rt^-1  (Rt symmetric)
+    return _Riccatis(X=X, Y=Y, F=F, L=L, ok=rr.ok, residual=rr.residual, backward_error=bres, Z=Z,
+                     z_rcond=rcond)
 
 
-def _psd(M) -> Array:
-    ev = jnp.linalg.eigvalsh(M)
-    scale = jnp.maximum(jnp.max(jnp.abs(ev)), jnp.finfo(M.dtype).tiny)
-    return jnp.min(ev) >= -1e-8 * scale
+#: relative tolerance of the positive-semidefiniteness tests (``HinfConditions.x_min_eig``)
+_PSD_TOL = 1e-8
+
+
+#: reciprocal condition above which ``Z = X^-1`` from the invariant subspace is trusted
+_Z_RCOND = 1e-6
+#: closed-loop eigenvalues of a Riccati solution nearer the imaginary axis than this
+#: (relative to their modulus plus sqrt(eps) times the balanced Hamiltonian's norm) count as on it
+_AXIS_TOL = 1e-11
+#: eigenvalues this close (relative) count as repeated: gamma_opt is not differentiable there
+_REPEATED = 1e-6
+#: smallest relative spacing of the two feasible levels that extrapolate gamma_opt
+_SPACING = 1e-6
+#: how far below the smallest feasible level the extrapolated gamma_opt may lie (relative)
+_EXTRAPOLATE = 1e-6
+#: ``X`` counts as near a blow-up (its inverse decides the PSD test) above this times its natural size
+_BIG = 1e4
+
+
+def _solution_measures(A, G, Q, P, Z, z_rcond):
+    """``(min_eig, blowup, collision)`` of a Riccati solution ``P``, in the Riccati solver's
+    balanced coordinates (``P_z = D P D``, ``Z_z = D^-1 Z D^-1``, ``Z = P^-1``).
+
+    ``min_eig``: the smallest eigenvalue of ``P_z`` relative to ``||P_z||_2 + nu``, where
+    ``nu = ||Q_z|| / ||A_z|| + ||A_z|| / ||G_z||`` is the solution's natural size there, so a
+    solution at rounding level of zero passes the PSD test. Where ``P`` is large (above
+    1e4 ``nu``: near the level where it passes through infinity) ``P`` is computed
+    inaccurately but ``Z`` is not, and ``nu lambda_min(Z_z)`` changes sign at that level:
+    it decides the test there. ``blowup`` (``nu lambda_min(Z_z)``, or ``nu /
+    lambda_max(P_z)`` away from a blow-up) and ``collision`` (the squared gap of
+    ``A_z - G_z P_z`` to the imaginary axis, relative to the Hamiltonian) fall linearly to 0
+    at the level where ``P`` passes through infinity, respectively where two Hamiltonian
+    eigenvalues collide on the axis: the gamma search extrapolates them to that level.
+    """
+    Az, Gz, Qz, dd = _balanced(A, G, Q, 4)
+    Pz = P * dd
+    ev = jnp.linalg.eigvalsh(Pz)
+    tiny = jnp.finfo(P.dtype).tiny
+    nA = jnp.maximum(jnp.linalg.norm(Az), tiny)
+    nu = jnp.linalg.norm(Qz) / nA + nA / jnp.maximum(jnp.linalg.norm(Gz), tiny)
+    min_eig = ev[0] / jnp.maximum(jnp.max(jnp.abs(ev)) + nu, tiny)
+    # Near a blow-up (P large) P is inaccurate; Z = P^-1 from the subspace is not, and its
+    # eigenvalue through zero marks the blow-up. Elsewhere Z may not exist (P singular).
+    Zz = _finite(Z / dd)
+    z_min = jnp.linalg.eigvalsh(Zz)[0] * nu
+    big = ev[-1] > _BIG * nu
+    z_valid = big & (z_rcond > _Z_RCOND) & jnp.all(jnp.isfinite(Z))
+    min_eig = jnp.where(z_valid, jnp.minimum(min_eig, z_min), min_eig)
+    blowup = jnp.where(z_valid, z_min, nu / jnp.maximum(ev[-1], tiny))
+    lam = jnp.linalg.eigvals(Az - Gz @ Pz)
+    normH = jnp.maximum(jnp.sqrt(2 * jnp.sum(Az**2) + jnp.sum(Gz**2) + jnp.sum(Qz**2)), tiny)
+    # each eigenvalue's distance to the axis relative to its own size (plus a rounding-level
+    # floor): a stiff plant's slow real modes (e.g. a weight pole at 1e-2 next to one at
+    # 1e5) are far from the axis although tiny relative to the Hamiltonian's norm
+    floor = jnp.sqrt(jnp.finfo(P.dtype).eps) * normH
+    collision = jnp.min(jnp.abs(jnp.real(lam)) / (jnp.abs(lam) + floor)) ** 2
+    return min_eig, blowup, collision
 
 
 def _spectral_radius_xy(X, Y) -> Array:
@@ -389,14 +504,121 @@ def _spectral_radius_xy(X, Y) -> Array:
     return jnp.max(jnp.linalg.eigvalsh(Yh @ X @ Yh))
 
 
-def _feasible(s: _Scaled, gamma, are_kwargs) -> Array:
-    """ZDG Thm 17.1 (a): the conditions (i), X, Y stabilizing and >= 0, rho(XY) < gamma^2."""
-    r = _riccatis(s, gamma, are_kwargs)
-    cond_i = gamma > _gamma_lower_bound(s)
-    Xs = jnp.where(r.ok, r.X, 0.0)
-    Ys = jnp.where(r.ok, r.Y, 0.0)
-    rho = _spectral_radius_xy(Xs, Ys)
-    return cond_i & r.ok & _psd(Xs) & _psd(Ys) & (rho < gamma**2)
+def _hamiltonian(A, G, Q):
+    return jnp.block([[A, -G], [-Q, -A.T]])
+
+
+def _axis_gap(A, G, Q) -> Array:
+    """min |Re lambda| over the Hamiltonian's eigenvalues, relative to its Frobenius norm."""
+    H = _hamiltonian(A, G, Q)
+    lam = jnp.linalg.eigvals(jnp.where(jnp.all(jnp.isfinite(H)), H, 0.0))
+    return jnp.min(jnp.abs(jnp.real(lam))) / jnp.maximum(jnp.linalg.norm(H), jnp.finfo(A.dtype).tiny)
+
+
+#: backward error below which a failed Riccati solve counts as "subspace found, not a graph"
+_SUBSPACE_TOL = 1e-8
+
+
+class HinfConditions(NamedTuple):
+    """The conditions of ZDG Thm 17.1 at one level ``gamma``, with how well each holds.
+
+    ``gamma`` is feasible (``feasible``) when ``gamma > d11_bound``, both Riccati
+    equations have stabilizing solutions (``x_ok``, ``y_ok``: ``solve_are``'s flag, i.e.
+    a finite solution with ``A - G X`` Hurwitz and a small residual), both are positive
+    semidefinite (``x_min_eig``, ``y_min_eig`` >= -1e-8) and ``rho < 1``. A Riccati solve
+    fails in one of two ways: eigenvalues of the Hamiltonian on the imaginary axis (the
+    sign iteration does not converge: large ``x_backward_error``, ``x_gap`` ~ 0), or a
+    stable invariant subspace that is found accurately (``x_backward_error`` at rounding
+    level) but is not the graph of a stabilizing solution: ``X_inf`` passes through
+    infinity, the way ``X_inf >= 0`` is lost as ``gamma`` decreases. No field carries a
+    derivative.
+
+    Attributes:
+        gamma: () the level.
+        d11_bound: () condition (i), ``max(||Pu D11||, ||D11 Pv||)``.
+        x_ok, y_ok: () bool, stabilizing solutions found.
+        x_residual, y_residual: () relative residuals of the solutions.
+        x_backward_error, y_backward_error: () backward errors of the computed stable
+            invariant subspaces (relative to the Hamiltonian, balanced coordinates).
+        x_gap, y_gap: () smallest ``|Re lambda|`` of the Hamiltonian, relative to its norm
+            (NaN where not evaluated: inside the gamma search).
+        x_min_eig, y_min_eig: () smallest eigenvalue of the solution relative to its size
+            (balanced coordinates); below -1e-8 means it is not PSD.
+        rho: () ``rho(X Y) / gamma^2``, the coupling condition holds when < 1.
+        feasible: () bool, all of the above hold.
+    """
+
+    gamma: Array
+    d11_bound: Array
+    x_ok: Array
+    y_ok: Array
+    x_residual: Array
+    y_residual: Array
+    x_backward_error: Array
+    y_backward_error: Array
+    x_gap: Array
+    y_gap: Array
+    x_min_eig: Array
+    y_min_eig: Array
+    rho: Array
+    feasible: Array
+
+    def failures(self) -> list[str]:
+        """Concrete data: one line per condition that fails, with by how much."""
+        out = []
+        if not float(self.gamma) > float(self.d11_bound):
+            out.append(f"condition (i): gamma <= max(||Pu D11||, ||D11 Pv||) = {float(self.d11_bound):.6g}")
+        for k, name in (("x", "X"), ("y", "Y")):
+            bres = float(getattr(self, f"{k}_backward_error"))
+            gap = float(getattr(self, f"{k}_gap"))
+            if not bool(getattr(self, f"{k}_ok")):
+                if bres <= _SUBSPACE_TOL:
+                    out.append(f"{name}_inf >= 0 fails: {name}_inf passes through infinity (the stable "
+                               f"invariant subspace is found, backward error {bres:.2g}, but is not the "
+                               "graph of a stabilizing solution)")
+                else:
+                    out.append(f"{name}_inf Riccati equation has no stabilizing solution: Hamiltonian "
+                               f"eigenvalues on or near the imaginary axis (relative gap {gap:.2g}, "
+                               f"subspace backward error {bres:.2g})")
+            elif not float(getattr(self, f"{k}_min_eig")) >= -_PSD_TOL:
+                out.append(f"{name}_inf >= 0 fails: relative smallest eigenvalue "
+                           f"{float(getattr(self, f'{k}_min_eig')):.3g}")
+        if bool(self.x_ok) and bool(self.y_ok) and not float(self.rho) < 1:
+            out.append(f"coupling: rho(X_inf Y_inf) = {float(self.rho):.6g} gamma^2 >= gamma^2")
+        return out
+
+
+def _evaluate(s: _Scaled, gamma, are_kwargs, gaps: bool = False):
+    """``(HinfConditions, _Riccatis, _AREData, boundary distances)`` at ``gamma``."""
+    d = _are_data(s, gamma)
+    r = _riccatis(s, gamma, are_kwargs, d)
+    Xs = lax.stop_gradient(jnp.where(r.ok[0], r.X, 0.0))
+    Ys = lax.stop_gradient(jnp.where(r.ok[1], r.Y, 0.0))
+    dA, dG, dQ = (lax.stop_gradient(M) for M in (d.A, d.G, d.Q))
+    Zs, rc = lax.stop_gradient(r.Z), lax.stop_gradient(r.z_rcond)
+    mins, blow, coll = jax.vmap(_solution_measures)(dA, dG, dQ, jnp.stack([Xs, Ys]), Zs, rc)
+    nan = jnp.full((2,), jnp.nan, dtype=Xs.dtype)
+    gap = jax.vmap(_axis_gap)(dA, dG, dQ) if gaps else nan
+    gamma_s = lax.stop_gradient(jnp.asarray(gamma, dtype=Xs.dtype))
+    rho = _spectral_radius_xy(Xs, Ys) / gamma_s**2
+    bound = lax.stop_gradient(_gamma_lower_bound(s))
+    # A stabilizing solution whose closed loop has eigenvalues at rounding distance of the
+    # imaginary axis is not one: there, just past a collision of Hamiltonian eigenvalues on
+    # the axis, the sign iteration still converges (rounding picks the sides).
+    ok_x = r.ok[0] & (coll[0] > _AXIS_TOL**2)
+    ok_y = r.ok[1] & (coll[1] > _AXIS_TOL**2)
+    feasible = (
+        (gamma_s > bound) & ok_x & ok_y & (mins[0] >= -_PSD_TOL) & (mins[1] >= -_PSD_TOL) & (rho < 1)
+    )
+    res, bres = (lax.stop_gradient(v) for v in (r.residual, r.backward_error))
+    c = HinfConditions(
+        gamma=gamma_s, d11_bound=bound, x_ok=ok_x, y_ok=ok_y, x_residual=res[0], y_residual=res[1],
+        x_backward_error=bres[0], y_backward_error=bres[1], x_gap=gap[0], y_gap=gap[1],
+        x_min_eig=mins[0], y_min_eig=mins[1], rho=rho, feasible=feasible,
+    )
+    # distances to the boundary of each condition, ~linear in gamma near it (_bisect)
+    mu = jnp.stack([1 - rho, blow[0], blow[1], coll[0], coll[1], 1 - bound / gamma_s])
+    return c, r, d, mu
 
 
 def _central_controller(s: _Scaled, gamma, r: _Riccatis):
@@ -476,56 +698,135 @@ def lower_lft(P, K, nmeas: int, ncon: int):
     return _lft(_partition(A, B, C, D, nmeas, ncon), Kt)
 
 
-def _synthesize(s: _Scaled, pl: _Plant, gamma, are_kwargs):
-    r = _riccatis(s, gamma, are_kwargs)
-    Xs, Ys = (lax.stop_gradient(jnp.where(r.ok, M, 0.0)) for M in (r.X, r.Y))
-    feasible = (
-        (gamma > _gamma_lower_bound(s)) & r.ok & _psd(Xs) & _psd(Ys)
-        & (_spectral_radius_xy(Xs, Ys) < gamma**2)
-    )
-    K = _unscale(_central_controller(s, gamma, r), s, pl.D22)
-    CL = _lft(pl, K)
-    Acl = lax.stop_gradient(CL[0])
-    finite = jnp.all(jnp.isfinite(Acl))
-    stable = jnp.max(jnp.real(jnp.linalg.eigvals(jnp.where(finite, Acl, 0.0)))) < 0
-    ok = feasible & finite & stable
-    nan = lambda M: jnp.where(ok, M, jnp.nan)
-    return (
-        tuple(nan(M) for M in K),
-        tuple(nan(M) for M in CL),
-        ok,
-        r.X,
-        r.Y,
-    )
+#: ``HinfResult.binding``: which condition of ZDG Thm 17.1 fixes ``gamma_opt`` (index = code)
+BINDING = (
+    "coupling",  # rho(X Y) reaches gamma^2
+    "x_hamiltonian",  # an eigenvalue of the X Hamiltonian reaches the imaginary axis
+    "y_hamiltonian",  # an eigenvalue of the Y Hamiltonian reaches the imaginary axis
+    "x_psd",  # X_inf leaves the PSD cone (through infinity: X^-1 becomes singular)
+    "y_psd",  # Y_inf leaves the PSD cone
+    "d11",  # condition (i): gamma_opt = max(||Pu D11||, ||D11 Pv||)
+    "gamma_min",  # every level tested was feasible: gamma_opt sits on the gamma_min floor
+    "several",  # two or more conditions bind at once: gamma_opt is not differentiable there
+    "none",  # no gamma_opt (gamma given, or no level up to gamma_max is feasible)
+)
+_B = {name: k for k, name in enumerate(BINDING)}
 
 
-def _bisect(s: _Scaled, gamma_min, gamma_max, iters, are_kwargs):
+def _failing(c: HinfConditions) -> Array:
+    """(3,) bool: whether the coupling, the X conditions or the Y conditions fail here."""
+    x_bad = ~c.x_ok | (c.x_min_eig < -_PSD_TOL)
+    y_bad = ~c.y_ok | (c.y_min_eig < -_PSD_TOL)
+    coupling = ~x_bad & ~y_bad & ~(c.rho < 1)
+    return jnp.stack([coupling, x_bad, y_bad])
+
+
+class _Search(NamedTuple):
+    gamma_opt: Array  # () NaN when not found
+    binding: Array  # () int32, index into BINDING
+    X: Array  # solutions at gamma_eval (no derivative)
+    Y: Array
+    Z: Array  # (2, n, n) X^-1, Y^-1 there, from the invariant subspaces
+    gamma_eval: Array  # () the smallest feasible level tested (X, Y are its solutions)
+
+
+def _bisect(s: _Scaled, gamma_min, gamma_max, iters, are_kwargs) -> _Search:
     """Smallest feasible gamma in [max(gamma_min, bound (i)), gamma_max], log bisection.
 
     Step 0 tests ``gamma_max`` itself; steps 1..iters bisect. Keeping every feasibility
-    test inside one loop leaves a single Riccati solver in the compiled program (about
-    half the compile time of a separate test of ``gamma_max``).
+    test inside one loop leaves a single Riccati solver in the compiled program. The loop
+    also keeps the conditions at the largest infeasible level (which of them fails there
+    is the binding one) and the solutions at the smallest feasible level (for the
+    derivative).
     """
     s = jax.tree_util.tree_map(lax.stop_gradient, s)
-    lo0 = jnp.maximum(gamma_min, _gamma_lower_bound(s) * (1.0 + 1e-12))
+    bound = _gamma_lower_bound(s)
+    lo0 = jnp.maximum(gamma_min, bound * (1.0 + 1e-12))
     hi0 = jnp.maximum(jnp.asarray(gamma_max, dtype=lo0.dtype), lo0)
+    n = s.pl.A.shape[0]
+    zero = jnp.zeros((n, n), dtype=lo0.dtype)
+    c0 = jax.eval_shape(lambda: _evaluate(s, hi0, are_kwargs)[0])
+    c0 = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), c0)
+    nmu = 6
+    nan_mu = jnp.full((nmu,), jnp.nan, dtype=lo0.dtype)
 
     def body(k, state):
-        lo, hi, top = state
+        lo, hi, top, moved, c_lo, X, Y, Z, g2, mu1, mu2 = state
         mid = jnp.where(k == 0, hi0, jnp.sqrt(lo * hi))
-        f = _feasible(s, mid, are_kwargs)
+        c, r, _, mu = _evaluate(s, mid, are_kwargs)
+        f = c.feasible
         first = k == 0
         top = jnp.where(first, f, top)
-        lo = jnp.where(first | f, lo, mid)
+        down = ~first & ~f  # an infeasible level above lo: it becomes lo
+        lo = jnp.where(down, mid, lo)
+        # g2: a previous feasible level at least _SPACING above the newest one, for a
+        # well-conditioned slope of the distances (bisection levels end up ~rtol apart)
+        far = f & (hi >= mid * (1 + _SPACING))
+        g2 = jnp.where(far, hi, g2)
+        mu2 = jnp.where(far, mu1, mu2)
+        mu1 = jnp.where(f, mu, mu1)
         hi = jnp.where(~first & f, mid, hi)
-        return lo, hi, top
+        moved = moved | down
+        c_lo = jax.tree_util.tree_map(lambda a, b: jnp.where(down, b, a), c_lo, c)
+        X = jnp.where(f, r.X, X)
+        Y = jnp.where(f, r.Y, Y)
+        Z = jnp.where(f, r.Z, Z)
+        return lo, hi, top, moved, c_lo, X, Y, Z, g2, mu1, mu2
 
-    _, hi, top = lax.fori_loop(0, iters + 1, body, (lo0, hi0, jnp.asarray(False)))
-    return jnp.where(top, hi, jnp.nan)
+    init = (lo0, hi0, jnp.asarray(False), jnp.asarray(False), c0, zero, zero, jnp.stack([zero, zero]),
+            jnp.asarray(jnp.nan, lo0.dtype), nan_mu, nan_mu)
+    lo, hi, top, moved, c_lo, X, Y, Z, g2, mu1, mu2 = lax.fori_loop(0, iters + 1, body, init)
+    fails = _failing(c_lo)
+    nfail = jnp.sum(fails.astype(jnp.int32))
+    # A lost Riccati condition is an eigenvalue collision on the imaginary axis when the
+    # Hamiltonian's gap to the axis closes between hi and lo (from ~sqrt(hi - lo) to
+    # rounding level); otherwise the solution passed through infinity (X >= 0 lost).
+    d_lo, d_hi = _are_data(s, lo), _are_data(s, hi)
+    gap_lo = jax.vmap(_axis_gap)(d_lo.A, d_lo.G, d_lo.Q)
+    gap_hi = jax.vmap(_axis_gap)(d_hi.A, d_hi.G, d_hi.Q)
+    collided = gap_lo < 0.1 * gap_hi
+    xh, yh = collided[0], collided[1]
+    code = jnp.select(
+        [nfail != 1, fails[0], fails[1] & xh, fails[1], fails[2] & yh],
+        [_B["several"], _B["coupling"], _B["x_hamiltonian"], _B["x_psd"], _B["y_hamiltonian"]],
+        _B["y_psd"],
+    )
+    # Two conditions binding at once inside one equation: a repeated top eigenvalue of
+    # X Y (coupling), or two eigenvalues of X^-1 (Y^-1) through zero together (blow-up).
+    ev, V = jnp.linalg.eigh(_finite(Y))
+    Yh = (V * jnp.sqrt(jnp.maximum(ev, 0.0))[None, :]) @ V.T
+    lxy = jnp.linalg.eigvalsh(Yh @ _finite(X) @ Yh)
+    repeated_c = (lxy[-1] - lxy[-2]) <= _REPEATED * jnp.abs(lxy[-1])
+    lz = jax.vmap(lambda Zi: jnp.linalg.eigvalsh(_finite(Zi)))(Z)
+    repeated_z = jnp.abs(lz[:, 1]) <= 100 * jnp.abs(lz[:, 0])  # the second one as near zero
+    code = jnp.where(
+        ((code == _B["coupling"]) & repeated_c) | ((code == _B["x_psd"]) & repeated_z[0])
+        | ((code == _B["y_psd"]) & repeated_z[1]), _B["several"], code)
+    floor = jnp.where(bound * (1.0 + 1e-12) >= gamma_min, _B["d11"], _B["gamma_min"])
+    code = jnp.where(moved, code, floor)
+    code = jnp.where(top, code, _B["none"]).astype(jnp.int32)
+    # Refine: the binding condition's distance to its boundary is ~linear in gamma near
+    # it, so two feasible levels (hi < g2) extrapolate it to its zero. That is far more
+    # accurate than hi where the feasibility test cannot resolve the boundary itself.
+    k = jnp.select([code == _B[b] for b in ("coupling", "x_psd", "y_psd", "x_hamiltonian", "y_hamiltonian")],
+                   [0, 1, 2, 3, 4], -1)
+    m1 = jnp.take(mu1, jnp.maximum(k, 0))
+    m2 = jnp.take(mu2, jnp.maximum(k, 0))
+    slope_ok = (k >= 0) & jnp.isfinite(m1) & jnp.isfinite(m2) & (m1 > 0) & (m2 > m1) & (g2 > hi)
+    root = hi - m1 * (g2 - hi) / jnp.where(slope_ok, m2 - m1, 1.0)
+    # The zero may lie a little below lo: within ~1e-7 of a blow-up the feasibility test
+    # (through X itself) fails early, while the distance (through X^-1) stays accurate.
+    # Only a zero below lo replaces hi: where the test resolved the boundary (the zero lies
+    # in [lo, hi]) hi is already within rtol, and keeping it keeps the bisection's own
+    # result (and the designs built on it) unchanged.
+    accept = slope_ok & (root >= hi * (1 - _EXTRAPOLATE)) & (root < lo)
+    refined = jnp.where(accept, root, hi)
+    return _Search(gamma_opt=jnp.where(top, refined, jnp.nan), binding=code, X=X, Y=Y, Z=Z,
+                   gamma_eval=jnp.where(top, hi, jnp.nan))
 
 
 @functools.partial(jax.jit, static_argnames=("nmeas", "ncon", "iters", "are_items"))
-def _gamma_opt(A, B, C, D, gamma_min, gamma_max, *, nmeas, ncon, iters, are_items):
+def _gamma_search(A, B, C, D, gamma_min, gamma_max, *, nmeas, ncon, iters, are_items) -> _Search:
     A, B, C, D = (lax.stop_gradient(M) for M in (A, B, C, D))
     s = _scale(_partition(A, B, C, D, nmeas, ncon))
     # Feasibility needs no Newton-Kleinman refinement (the ok flag already tests the
@@ -535,13 +836,199 @@ def _gamma_opt(A, B, C, D, gamma_min, gamma_max, *, nmeas, ncon, iters, are_item
     return _bisect(s, gamma_min, gamma_max, iters, {"refine": 0, **dict(are_items)})
 
 
+# ---------------------------------------------------------------------------------------
+# The derivative of gamma_opt (implicit function theorem at the binding condition)
+# ---------------------------------------------------------------------------------------
+
+
+def _lyapunov_multi(M, Cs):
+    """Solutions ``P_k`` of ``M^T P + P M + C_k = 0`` for stacked ``Cs`` (one factorization)."""
+    n = M.shape[-1]
+    eye = jnp.eye(n, dtype=M.dtype)
+    L = jnp.kron(M.T, eye) + jnp.kron(eye, M.T)
+    x = jnp.linalg.solve(L, -Cs.reshape(Cs.shape[0], n * n).T)
+    return x.T.reshape(Cs.shape)
+
+
+def _finite(M):
+    return jnp.where(jnp.isfinite(M), M, 0.0)
+
+
+def _balanced_tangents(A, G, Q, dAs, dGs, dQs):
+    """The data and stacked tangents in the Riccati solver's balanced coordinates."""
+    Az, Gz, Qz, dd = _balanced(A, G, Q, 4)
+    d = jnp.sqrt(jnp.diagonal(dd))
+    ra = d[None, :] / d[:, None]
+    return (Az, Gz, Qz, dd), (dAs * ra[None], dGs / dd[None], dQs * dd[None])
+
+
+def _riccati_dP(A, G, Q, P, dAs, dGs, dQs):
+    """Stacked tangents of the stabilizing solution ``P`` (implicit function theorem)."""
+    (Az, Gz, Qz, dd), (dA, dG, dQ) = _balanced_tangents(A, G, Q, dAs, dGs, dQs)
+    Pz = _finite(P * dd)
+    T = lambda M: jnp.swapaxes(M, -1, -2)
+    Cs = T(dA) @ Pz + Pz @ dA - Pz @ dG @ Pz + dQ
+    dP = _lyapunov_multi(Az - Gz @ Pz, Cs)
+    return 0.5 * (dP + T(dP)) / dd[None]
+
+
+def _coupling_rates(d: _AREData, X, Y, dAs, dGs, dQs):
+    """d rho(X Y) for stacked data tangents (index 0 of dAs etc.: X data, 1: Y data)."""
+    dX = _riccati_dP(d.A[0], d.G[0], d.Q[0], X, dAs[:, 0], dGs[:, 0], dQs[:, 0])
+    dY = _riccati_dP(d.A[1], d.G[1], d.Q[1], Y, dAs[:, 1], dGs[:, 1], dQs[:, 1])
+    ev, V = jnp.linalg.eigh(Y)
+    Yh = (V * jnp.sqrt(jnp.maximum(ev, 0.0))[None, :]) @ V.T
+    lam, Zv = jnp.linalg.eigh(Yh @ X @ Yh)
+    lam, z = lam[-1], Zv[:, -1]
+    v = Yh @ z  # left eigenvector of X Y (v^T X Y = lam v^T), v^T X v = lam
+    u = X @ v  # right eigenvector
+    lam = jnp.where(lam > 0, lam, 1.0)
+    return jnp.einsum("i,kij,j->k", v, dX, v) + jnp.einsum("i,kij,j->k", u, dY, u) / lam
+
+
+def _collision_rates(A, G, Q, dAs, dGs, dQs):
+    """``x^H J dH x`` for the eigenvector x of the two Hamiltonian eigenvalues nearest the
+    imaginary axis (upper half plane), for stacked tangents: (2 eigenvectors, k)."""
+    (Az, Gz, Qz, _), (dA, dG, dQ) = _balanced_tangents(A, G, Q, dAs, dGs, dQs)
+    n = A.shape[-1]
+    H = _finite(_hamiltonian(Az, Gz, Qz))
+    lam, V = jnp.linalg.eig(H)
+    key = jnp.where(jnp.imag(lam) >= 0, jnp.abs(jnp.real(lam)), jnp.inf)
+    idx = jnp.argsort(key)[:2]
+    x = V[:, idx]  # (2n, 2)
+    T = lambda M: jnp.swapaxes(M, -1, -2)
+    # J dH = [[-dQ, -dA^T], [-dA, dG]] (symmetric), so x^H J dH x is real
+    JdH = jnp.concatenate(
+        [jnp.concatenate([-dQ, -T(dA)], axis=-1), jnp.concatenate([-dA, dG], axis=-1)], axis=-2
+    )
+    xr, xi = jnp.real(x), jnp.imag(x)
+    q = jnp.einsum("ie,kij,je->ek", xr, JdH, xr) + jnp.einsum("ie,kij,je->ek", xi, JdH, xi)
+    return q
+
+
+def _blowup_rates(A, G, Q, Z, dAs, dGs, dQs):
+    """``v^T dZ v`` for ``Z = P^-1`` (singular where P blows up), v its null direction."""
+    (Az, Gz, Qz, dd), (dA, dG, dQ) = _balanced_tangents(A, G, Q, dAs, dGs, dQs)
+    Zz = _finite(Z / dd)
+    _, V = jnp.linalg.eigh(Zz)
+    v = V[:, 0]
+    T = lambda M: jnp.swapaxes(M, -1, -2)
+    # Z solves A Z + Z A^T + Z Q Z - G = 0: (A + Z Q) dZ + dZ (A + Z Q)^T = -(dA Z + Z dA^T + Z dQ Z - dG)
+    Cs = dA @ Zz + Zz @ T(dA) + Zz @ dQ @ Zz - dG
+    dZ = _lyapunov_multi(T(Az + Zz @ Qz), Cs)
+    return jnp.einsum("i,kij,j->k", v, dZ, v)
+
+
+def _ratio(num, den):
+    """``(num / den, ok)`` with ``den`` data only (``num`` linear in the tangent); where ``den``
+    is 0 or not finite the quotient uses 1 (and ``ok`` is False), so no NaN coefficient enters
+    the linear map (under ``jax.grad`` a NaN coefficient of an unselected branch would poison
+    the cotangent)."""
+    ok = jnp.isfinite(den) & (den != 0)
+    return num / jnp.where(ok, den, 1.0), ok
+
+
+@functools.partial(jax.jit, static_argnames=("nmeas", "ncon"))
+def _gamma_opt_tangent(P, dP, search: _Search, *, nmeas, ncon):
+    """d gamma_opt for the plant tangent ``dP`` (linear in ``dP``).
+
+    At ``gamma_opt`` the binding condition ``phi(theta, gamma) = 0`` holds, so
+    ``d gamma = -phi_theta dtheta / phi_gamma``; ``phi`` is ``rho(X Y) - gamma^2``
+    (coupling), the collision of two Hamiltonian eigenvalues on the imaginary axis
+    (``x^H J dH x = 0`` for the collision's eigenvector, Hamiltonian conditions), the
+    vanishing eigenvalue of ``X^-1`` (PSD conditions) or condition (i).
+    """
+    gamma = lax.stop_gradient(search.gamma_eval)
+    code = search.binding
+    X, Y = (lax.stop_gradient(M) for M in (search.X, search.Y))
+    P = tuple(lax.stop_gradient(M) for M in P)
+    safe_gamma = jnp.where(jnp.isfinite(gamma), gamma, 1.0)
+
+    def data(th, g):
+        s = _scale(_partition(*th, nmeas, ncon))
+        d = _are_data(s, g)
+        return (d.A, d.G, d.Q), _gamma_lower_bound(s)
+
+    (dat, _), (dth, dbound) = jax.jvp(lambda th: data(th, safe_gamma), (P,), (tuple(dP),))
+    (_, _), (dg, _) = jax.jvp(lambda g: data(P, g), (safe_gamma,), (jnp.ones_like(safe_gamma),))
+    d = _are_data(_scale(_partition(*P, nmeas, ncon)), safe_gamma)
+    Xf, Yf = _finite(X), _finite(Y)
+    Zs = _finite(lax.stop_gradient(search.Z))
+    # The theta direction (linear in dP) and the gamma direction (data only) are evaluated
+    # separately, so the tangent is linear in dP as JAX sees it (transposable: jax.grad).
+    one = lambda T3: tuple(M[None] for M in T3)
+    th, ga = one(dth), one(dg)
+
+    rc_th = _coupling_rates(d, Xf, Yf, *th)[0]
+    rc_ga = _coupling_rates(d, Xf, Yf, *ga)[0]
+    g_coupling, ok_c = _ratio(rc_th, 2 * safe_gamma - rc_ga)
+
+    def ham(i):
+        sel = lambda T3: tuple(M[:, i] for M in T3)
+        q_th = _collision_rates(d.A[i], d.G[i], d.Q[i], *sel(th))[:, 0]
+        q_ga = _collision_rates(d.A[i], d.G[i], d.Q[i], *sel(ga))[:, 0]
+        (r0, ok0), (r1, ok1) = _ratio(q_th[0], q_ga[0]), _ratio(q_th[1], q_ga[1])
+        return -0.5 * (r0 + r1), ok0 & ok1
+
+    def psd(i):
+        sel = lambda T3: tuple(M[:, i] for M in T3)
+        rb_th = _blowup_rates(d.A[i], d.G[i], d.Q[i], Zs[i], *sel(th))[0]
+        rb_ga = _blowup_rates(d.A[i], d.G[i], d.Q[i], Zs[i], *sel(ga))[0]
+        r, ok = _ratio(rb_th, rb_ga)
+        return -r, ok
+
+    (h0, okh0), (h1, okh1), (p0, okp0), (p1, okp1) = ham(0), ham(1), psd(0), psd(1)
+    zero = jnp.zeros((), gamma.dtype)
+    branches = [g_coupling, h0, h1, p0, p1, dbound, zero, zero * rc_th, zero * rc_th]
+    oks = [ok_c, okh0, okh1, okp0, okp1, True, True, False, False]  # several, none: no derivative
+    pick = [code == k for k in range(len(BINDING))]
+    ok = jnp.select(pick, [jnp.asarray(v) for v in oks], False)
+    # Not differentiable ("several"), no gamma_opt ("none") or a degenerate rate: the result
+    # times NaN (a data-only factor), so the NaN reaches forward and reverse derivatives
+    # alike; a NaN constant branch would be dropped by the transpose (a silent zero under
+    # jax.grad).
+    return jnp.select(pick, branches, zero * rc_th) * jnp.where(ok, 1.0, jnp.nan)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(6, 7, 8, 9))
+def _gamma_opt(A, B, C, D, gamma_min, gamma_max, nmeas, ncon, iters, are_items) -> _Search:
+    return _gamma_search(A, B, C, D, gamma_min, gamma_max, nmeas=nmeas, ncon=ncon, iters=iters,
+                         are_items=are_items)
+
+
+@_gamma_opt.defjvp
+def _gamma_opt_jvp(nmeas, ncon, iters, are_items, primals, tangents):
+    A, B, C, D, gmin, gmax = primals
+    out = _gamma_opt(A, B, C, D, gmin, gmax, nmeas, ncon, iters, are_items)
+    dg = _gamma_opt_tangent((A, B, C, D), tangents[:4], out, nmeas=nmeas, ncon=ncon)
+    dout = _Search(
+        gamma_opt=dg, binding=np.zeros(np.shape(out.binding), dtype=jax.dtypes.float0),
+        X=jnp.zeros_like(out.X), Y=jnp.zeros_like(out.Y), Z=jnp.zeros_like(out.Z),
+        gamma_eval=jnp.zeros_like(out.gamma_eval),
+    )
+    return out, dout
+
+
+def _synthesize(s: _Scaled, pl: _Plant, gamma, are_kwargs):
+    c, r, _, _ = _evaluate(s, gamma, are_kwargs, gaps=True)
+    K = _unscale(_central_controller(s, gamma, r), s, pl.D22)
+    CL = _lft(pl, K)
+    Acl = lax.stop_gradient(CL[0])
+    finite = jnp.all(jnp.isfinite(Acl))
+    stable = jnp.max(jnp.real(jnp.linalg.eigvals(jnp.where(finite, Acl, 0.0)))) < 0
+    ok = c.feasible & finite & stable
+    nan = lambda M: jnp.where(ok, M, jnp.nan)
+    return tuple(nan(M) for M in K), tuple(nan(M) for M in CL), ok, r.X, r.Y, c
+
+
 @functools.partial(jax.jit, static_argnames=("nmeas", "ncon", "are_items"))
 def _hinfsyn_at(A, B, C, D, gamma, *, nmeas, ncon, are_items):
     pl = _partition(A, B, C, D, nmeas, ncon)
     s = _scale(pl)
-    K, CL, ok, X, Y = _synthesize(s, pl, gamma, dict(are_items))
+    K, CL, ok, X, Y, c = _synthesize(s, pl, gamma, dict(are_items))
     nan = jnp.full((), jnp.nan, dtype=A.dtype)
-    return HinfResult(gamma=gamma, gamma_opt=nan, controller=K, closed_loop=CL, ok=ok, X=X, Y=Y)
+    return HinfResult(gamma=gamma, gamma_opt=nan, controller=K, closed_loop=CL, ok=ok, X=X, Y=Y,
+                      binding=jnp.asarray(_B["none"], dtype=jnp.int32), conditions=c)
 
 
 def hinfsyn(
@@ -550,7 +1037,7 @@ def hinfsyn(
     ncon: int,
     *,
     gamma=None,
-    margin: float = 0.01,
+    margin: float = 1e-4,
     gamma_max: float = 1e6,
     gamma_min: float = 1e-6,
     rtol: float = 1e-7,
@@ -571,7 +1058,8 @@ def hinfsyn(
         nmeas: number of measurements, the last ``nmeas`` outputs (static).
         ncon: number of controls, the last ``ncon`` inputs (static).
         gamma: synthesize at this level instead of searching (may be traced).
-        margin: relative margin above the bisection estimate of ``gamma_opt``.
+        margin: relative margin above the bisection estimate of ``gamma_opt`` (the robot
+            designs set their own, ``control.designs.Hinf.margin``).
         gamma_max: upper end of the search; if it is infeasible, no controller is returned.
         gamma_min: lower end of the search (a positive floor; the true lower end is
             ``max(gamma_min, bound (i))``). A ``gamma_opt`` below it is reported as ``gamma_min``.
@@ -602,33 +1090,35 @@ def hinfsyn(
             raise ValueError(f"hinfsyn: rtol must be in (0, 1), got {rtol}")
         iters = max(1, math.ceil(math.log2(math.log(gamma_max / gamma_min) / math.log1p(rtol))))
         dt = A.dtype
-        # Two jitted stages, so the gradient of a result (stage 2 only) and a synthesis at
-        # a given gamma share one compiled program; under an outer jit both inline.
-        # stop_gradient here (not only inside) keeps stage 1 off the autodiff trace, so
-        # eager gradients reuse its compiled program.
-        Ag, Bg, Cg, Dg = (lax.stop_gradient(M) for M in (A, B, C, D))
-        gamma_opt = _gamma_opt(
-            Ag, Bg, Cg, Dg, jnp.asarray(gamma_min, dtype=dt), jnp.asarray(gamma_max, dtype=dt),
-            nmeas=nmeas, ncon=ncon, iters=iters, are_items=are_items,
+        # Two jitted stages: the gamma search (whose derivative is the implicit one of
+        # _gamma_opt's rule) and the synthesis at a level, shared with gamma=...
+        search = _gamma_opt(
+            A, B, C, D, jnp.asarray(gamma_min, dtype=dt), jnp.asarray(gamma_max, dtype=dt),
+            nmeas, ncon, iters, are_items,
         )
-        found = jnp.isfinite(gamma_opt)
+        gamma_opt = search.gamma_opt
+        found = jnp.isfinite(lax.stop_gradient(gamma_opt))
         g = jnp.where(found, (1.0 + jnp.asarray(margin, dtype=dt)) * gamma_opt, gamma_max)
         res = _hinfsyn_at(A, B, C, D, g, nmeas=nmeas, ncon=ncon, are_items=are_items)
         res = res._replace(
-            gamma=jnp.where(found, g, jnp.nan), gamma_opt=gamma_opt, ok=res.ok & found
+            gamma=jnp.where(found, g, jnp.nan), gamma_opt=gamma_opt, ok=res.ok & found,
+            binding=search.binding,
         )
-        if concrete and not bool(found):
+        if concrete and not _is_tracer(found) and not bool(found):
+            why = "; ".join(res.conditions.failures()) or "the closed loop is unstable"
             raise ValueError(
                 f"hinfsyn: no stabilizing controller achieves ||Fl(P, K)||_inf < gamma for any "
-                f"gamma up to gamma_max = {gamma_max:g}; raise gamma_max or check the plant"
+                f"gamma up to gamma_max = {gamma_max:g} (at gamma_max: {why}); raise gamma_max "
+                "or check the plant"
             )
     else:
         g = jnp.asarray(gamma, dtype=A.dtype)
         res = _hinfsyn_at(A, B, C, D, g, nmeas=nmeas, ncon=ncon, are_items=are_items)
         if concrete and not _is_tracer(res.ok) and not _is_tracer(g) and not bool(res.ok):
+            why = "; ".join(res.conditions.failures()) or "the closed loop is unstable"
             raise ValueError(
-                f"hinfsyn: gamma = {float(g):g} is not achievable (the conditions of ZDG "
-                "Thm 17.1 fail or the closed loop is unstable); call without gamma to search"
+                f"hinfsyn: gamma = {float(g):g} is not achievable ({why}); call without gamma "
+                "to search"
             )
     return res
 

@@ -174,8 +174,14 @@ def _balancing_exponents(A, G, Q, sweeps):
     return jnp.round(0.5 * (e[:n] - e[n:]))
 
 
-def _sign_solution(A, G, Q, tol, max_iter):
-    """Stabilizing X from the matrix sign of the Hamiltonian (no refinement)."""
+def _sign_solution(A, G, Q, tol, max_iter, inverse=False):
+    """Stabilizing X from the matrix sign of the Hamiltonian (no refinement).
+
+    With ``inverse`` also ``(Z, rcond)``: ``Z = X^-1`` from the same invariant subspace
+    (its basis ``[Z; I]``) and the reciprocal condition estimate of that least-squares
+    problem (small where ``X`` is singular and ``Z`` does not exist). ``Z`` stays accurate
+    where ``X`` passes through infinity, where ``X`` itself is not.
+    """
     n = A.shape[-1]
     eye = jnp.eye(n, dtype=A.dtype)
     H = jnp.block([[A, -G], [-Q, -A.T]])
@@ -186,18 +192,27 @@ def _sign_solution(A, G, Q, tol, max_iter):
     M = jnp.concatenate([W12, W22 + eye], axis=0)
     rhs = -jnp.concatenate([W11 + eye, W21], axis=0)
     Qm, Rm = jnp.linalg.qr(M, mode="reduced")
-    return _sym(solve_triangular(Rm, Qm.T @ rhs, lower=False))
+    X = _sym(solve_triangular(Rm, Qm.T @ rhs, lower=False))
+    if not inverse:
+        return X
+    M2 = jnp.concatenate([W11 + eye, W21], axis=0)
+    rhs2 = -jnp.concatenate([W12, W22 + eye], axis=0)
+    Q2, R2 = jnp.linalg.qr(M2, mode="reduced")
+    Z = _sym(solve_triangular(R2, Q2.T @ rhs2, lower=False))
+    dR = jnp.abs(jnp.diagonal(R2))
+    rcond = jnp.min(dR) / jnp.maximum(jnp.max(dR), jnp.finfo(A.dtype).tiny)
+    return X, Z, rcond
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(3, 4, 5, 6, 7))
-def _stabilizing_solution(A, G, Q, tol, max_iter, refine, refine_rtol, balance):
-    if balance:
-        # x = diag(d) z: A_z = D^{-1} A D, G_z = D^{-1} G D^{-1}, Q_z = D Q D,
-        # and X = D^{-1} X_z D^{-1}.
-        d = jnp.exp2(_balancing_exponents(A, G, Q, sweeps=balance))
-        dd = jnp.outer(d, d)
-        A, G, Q = A * (d[None, :] / d[:, None]), G / dd, Q * dd
-    X = _sign_solution(A, G, Q, tol, max_iter)
+def _stabilizing_solution(A, G, Q, tol, max_iter, refine, refine_rtol, inverse=False):
+    """Stabilizing X of (already balanced) data: sign function, then conditional refinement.
+
+    With ``inverse``, ``(X, Z, rcond)`` as :func:`_sign_solution` (``Z`` and ``rcond``
+    unrefined and without derivative).
+    """
+    out = _sign_solution(A, G, Q, tol, max_iter, inverse)
+    X = out[0] if inverse else out
 
     # Newton-Kleinman refinement only while the residual is above rounding level (see the
     # module docstring). Under vmap the loop costs nothing when no sample needs it.
@@ -212,21 +227,52 @@ def _stabilizing_solution(A, G, Q, tol, max_iter, refine, refine_rtol, balance):
 
     init = (jnp.asarray(0), X, _relative_residual(A, G, Q, X))
     _, X, _ = lax.while_loop(cond, body, init)
-    if balance:
-        X = X / dd
-    return X
+    return (X, out[1], out[2]) if inverse else X
 
 
 @_stabilizing_solution.defjvp
-def _stabilizing_solution_jvp(tol, max_iter, refine, refine_rtol, balance, primals, tangents):
+def _stabilizing_solution_jvp(tol, max_iter, refine, refine_rtol, inverse, primals, tangents):
     A, G, Q = primals
     dA, dG, dQ = tangents
-    X = _stabilizing_solution(A, G, Q, tol, max_iter, refine, refine_rtol, balance)
+    out = _stabilizing_solution(A, G, Q, tol, max_iter, refine, refine_rtol, inverse)
+    X = out[0] if inverse else out
     # Differentiating the Riccati equation:
     # (A - G X)^T dX + dX (A - G X) = -(dA^T X + X dA - X dG X + dQ).
     C = dA.T @ X + X @ dA - X @ dG @ X + dQ
     dX = _sym(solve_lyapunov(A - G @ X, C))
+    if inverse:
+        return out, (dX, jnp.zeros_like(out[1]), jnp.zeros_like(out[2]))
     return X, dX
+
+
+def _balanced(A, G, Q, balance):
+    """``(A_z, G_z, Q_z, dd)``: the data in the balanced coordinates ``x = diag(d) z``.
+
+    ``A_z = D^-1 A D``, ``G_z = D^-1 G D^-1``, ``Q_z = D Q D`` and ``X = X_z / dd`` with
+    ``dd = d d^T``. The exponents are piecewise constant in the data, so they carry no
+    derivative (``stop_gradient`` is exact) and the scaling is exact in binary arithmetic.
+    """
+    if not balance:
+        return A, G, Q, jnp.ones_like(A)
+    e = lax.stop_gradient(_balancing_exponents(A, G, Q, sweeps=balance))
+    d = jnp.exp2(e)
+    dd = jnp.outer(d, d)
+    return A * (d[None, :] / d[:, None]), G / dd, Q * dd, dd
+
+
+def _subspace_backward_error(A, G, Q, X):
+    """``||Res(X)||_F / (||H||_F (1 + ||X||_F)^2)``, H the Hamiltonian of (A, G, Q).
+
+    The residual of the invariant-subspace basis ``[I; X]`` of ``H`` relative to the size
+    of ``H`` and of the basis: what a backward-stable subspace computation keeps at
+    rounding level. Unlike the relative residual it stays meaningful when ``X`` is at
+    rounding level of zero (e.g. ``Q = 0`` with ``A`` Hurwitz, whose solution is 0), and
+    it is evaluated in the balanced coordinates, where ``1`` is the natural unit of ``X``.
+    """
+    normH = jnp.sqrt(2 * jnp.sum(A**2) + jnp.sum(G**2) + jnp.sum(Q**2))
+    scale = normH * (1 + jnp.linalg.norm(X)) ** 2
+    tiny = jnp.finfo(scale.dtype).tiny
+    return jnp.linalg.norm(_riccati_residual(A, G, Q, X)) / jnp.maximum(scale, tiny)
 
 
 def solve_are(
@@ -275,6 +321,22 @@ def solve_are(
     Returns:
         AREResult(X (n, n), ok (), residual ()).
     """
+    return _solve_are_info(A, G, Q, tol=tol, max_iter=max_iter, refine=refine, refine_rtol=refine_rtol,
+                           balance=balance, rtol=rtol)[0]
+
+
+def _solve_are_info(A, G, Q, *, tol=None, max_iter=100, refine=2, refine_rtol=None, balance=4, rtol=None,
+                    inverse=False):
+    """:func:`solve_are` and the subspace backward error of its solution (balanced coordinates).
+
+    ``ok`` False with a backward error at rounding level means the stable invariant
+    subspace was found accurately but is (nearly) not the graph ``[I; X]`` of a stabilizing
+    solution: ``X`` passes through infinity there (H-infinity's ``X >= 0`` fails that way).
+    With eigenvalues on the imaginary axis the sign iteration does not converge and the
+    backward error is large. With ``inverse`` also ``Z = X^-1`` (from the subspace, without
+    derivative; accurate where ``X`` is near infinity) and the reciprocal condition
+    estimate of its computation (small where ``X`` is singular).
+    """
     dtype = _float_dtype(A, G, Q)
     A, G, Q = (jnp.asarray(M, dtype=dtype) for M in (A, G, Q))
     n = A.shape[-1] if A.ndim else 0
@@ -286,24 +348,33 @@ def solve_are(
     tol = eps**0.5 if tol is None else float(tol)
     refine_rtol = 1e3 * eps if refine_rtol is None else float(refine_rtol)
     rtol = eps**0.5 if rtol is None else float(rtol)
-    return _solve_are(A, G, Q, tol, int(max_iter), int(refine), refine_rtol, int(balance), rtol)
+    return _solve_are(A, G, Q, tol, int(max_iter), int(refine), refine_rtol, int(balance), rtol, bool(inverse))
 
 
 # Jitted internally so eager calls are cheap; under an outer jit/vmap/grad it simply inlines.
-@functools.partial(jax.jit, static_argnums=(3, 4, 5, 6, 7, 8))
-def _solve_are(A, G, Q, tol, max_iter, refine, refine_rtol, balance, rtol):
+@functools.partial(jax.jit, static_argnums=(3, 4, 5, 6, 7, 8, 9))
+def _solve_are(A, G, Q, tol, max_iter, refine, refine_rtol, balance, rtol, inverse=False):
     G = _sym(G)
     Q = _sym(Q)
-    X = _stabilizing_solution(A, G, Q, tol, max_iter, refine, refine_rtol, balance)
+    Az, Gz, Qz, dd = _balanced(A, G, Q, balance)
+    out = _stabilizing_solution(Az, Gz, Qz, tol, max_iter, refine, refine_rtol, inverse)
+    Xz = out[0] if inverse else out
+    X = Xz / dd
 
-    Xs = lax.stop_gradient(X)
+    Xs, Xzs = lax.stop_gradient(X), lax.stop_gradient(Xz)
     As, Gs, Qs = (lax.stop_gradient(M) for M in (A, G, Q))
-    finite = jnp.all(jnp.isfinite(Xs))
-    Acl = jnp.where(finite, As - Gs @ Xs, 0.0)  # eig of a NaN matrix is never needed
+    Azs, Gzs, Qzs = (lax.stop_gradient(M) for M in (Az, Gz, Qz))
+    finite = jnp.all(jnp.isfinite(Xzs))
+    Acl = jnp.where(finite, Azs - Gzs @ Xzs, 0.0)  # eig of a NaN matrix is never needed
     hurwitz = jnp.max(jnp.real(jnp.linalg.eigvals(Acl))) < 0
     res = _relative_residual(As, Gs, Qs, Xs)
-    ok = finite & hurwitz & (res <= rtol)
-    return AREResult(X=jnp.where(ok, X, jnp.nan), ok=ok, residual=res)
+    bres = _subspace_backward_error(Azs, Gzs, Qzs, Xzs)
+    ok = finite & hurwitz & ((res <= rtol) | (bres <= rtol))
+    result = AREResult(X=jnp.where(ok, X, jnp.nan), ok=ok, residual=res), jnp.where(finite, bres, jnp.inf)
+    if inverse:
+        Z, rcond = (lax.stop_gradient(v) for v in out[1:])
+        result = result + (Z * dd, rcond)
+    return result
 
 
 def care(

@@ -241,7 +241,7 @@ def _coverage(model, A, B, tol):
     )
     # Row-wise least squares: delta_i = <M_i, N_i> / <N_i, N_i> (rows with N_i = 0 get 0).
     nn = jnp.sum(N * N, axis=1)
-    ch = jnp.sum(dev * N[None], axis=2) / jnp.where(nn > 0, nn, 1.0)  # (N, 2)
+    ch = jnp.sum(dev * N[None], axis=2) / jnp.where(nn > 0, nn, 1.0)[None, :]  # (N, 2)
     res = jnp.linalg.norm(dev - ch[:, :, None] * N[None], axis=(1, 2)) / jnp.linalg.norm(N)
     return Coverage(
         delta=delta, covered=covered, spread=spread, channel_delta=ch, channel_residual=res
