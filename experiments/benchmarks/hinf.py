@@ -36,7 +36,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
 import itertools  # noqa: E402
-import json  # noqa: E402
 import math  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
@@ -45,6 +44,8 @@ import time  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+
+from _record import record  # noqa: E402
 
 
 def _median_time(fn, repeats):
@@ -180,7 +181,7 @@ def main():
     }
     if suite is not None:
         out["suite"] = suite
-    print(json.dumps(out))
+    record("hinf", out)
 
 
 def _suite(repeats, hinfsyn, hinf_norm, control):
