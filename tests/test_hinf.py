@@ -373,18 +373,22 @@ def _scalar(res):
     return jnp.sum(re**2 + im**2) + jnp.sum(re2**2 + im2**2)
 
 
-def test_gradients_match_finite_differences(robot_params, paper):
+def test_gradients_match_finite_differences(robot_params):
     """d/d fc1 (weight cutoff) and d/d m2 (plant mass, through the equilibria, the
     linearizations, the midpoint/half-range fit and the plant) of a scalar of the synthesis.
 
     ``hinfsyn`` without ``gamma`` differentiates the whole pipeline: gamma_opt moves with
     the data (implicit derivative at its binding condition) and the controller is built at
-    (1 + margin) gamma_opt. Checked three ways: against central differences of the whole
-    pipeline; the held-level gradient (gamma fixed) against its own central differences;
-    and the chain rule total = held + (1 + margin) dgamma_opt * d(scalar)/d(gamma).
+    (1 + margin) gamma_opt. Checked three ways: reverse mode (``jax.grad``) against forward
+    mode (``jax.jvp``) and against central differences of the whole pipeline; the
+    held-level gradient (gamma fixed) against its own central differences; and the chain
+    rule total = held + (1 + margin) dgamma_opt * d(scalar)/d(gamma).
+
+    The central differences need gamma_opt far more accurate than the default rtol = 1e-7:
+    the bisection's resolution (~2e-7 in gamma here) over a step of 2e-4 is an error of
+    ~1e-3 in dgamma_opt, which d(scalar)/d(gamma) ~ -4e3 turns into ~15 % of the scalar's
+    derivative (FD -96.8 against -82.7 at h = 1e-4). The search runs with rtol = 1e-12.
     """
-    _, res0, _ = paper
-    gamma0 = res0.gamma
 
     def pipeline(fc1, m2, gamma):
         p = dataclasses.replace(robot_params, m2=m2)
@@ -395,21 +399,25 @@ def test_gradients_match_finite_differences(robot_params, paper):
     def optimal(fc1, m2):  # gamma_opt found by the search, differentiated implicitly
         p = dataclasses.replace(robot_params, m2=m2)
         unc = uncertain_linearization(p, 30 * DEG, 60 * DEG, 7)
-        res = hinfsyn(generalized_plant(unc, Weights(fc1=fc1, fh=5.0)), 4, 1, margin=0.01)
-        return _scalar(res), (res.ok, res.gamma_opt, res.binding)
+        res = hinfsyn(generalized_plant(unc, Weights(fc1=fc1, fh=5.0)), 4, 1, margin=0.01, rtol=1e-12)
+        return _scalar(res), (res.ok, res.gamma_opt, res.binding, res.gamma)
 
     fc, m2 = 1.0, float(robot_params.m2)
-    (g_fc, g_m2), (ok, _, binding) = jax.grad(optimal, argnums=(0, 1), has_aux=True)(fc, m2)
+    (g_fc, g_m2), (ok, _, binding, gamma0) = jax.grad(optimal, argnums=(0, 1), has_aux=True)(fc, m2)
     assert bool(ok)
-    print("binding:", BINDING[int(binding)])
+    assert BINDING[int(binding)] == "coupling"
+    # reverse mode equals forward mode (the custom_jvp's tangent is transposed for grad)
+    _, (j_fc, _) = jax.jvp(lambda a: optimal(a, m2), (fc,), (1.0,))
+    _, (j_m2, _) = jax.jvp(lambda b: optimal(fc, b), (m2,), (1.0,))
+    np.testing.assert_allclose([float(g_fc), float(g_m2)], [float(j_fc), float(j_m2)], rtol=1e-10)
     f = lambda a, b: float(optimal(a, b)[0])
-    h1, h2 = 1e-4, 1e-5
+    h1, h2 = 1e-4, 1e-4
     fd_fc = (f(fc + h1, m2) - f(fc - h1, m2)) / (2 * h1)
     fd_m2 = (f(fc, m2 + h2) - f(fc, m2 - h2)) / (2 * h2)
     print(f"total: d/dfc1 grad {float(g_fc):.8g} FD {fd_fc:.8g}; d/dm2 grad {float(g_m2):.8g} FD {fd_m2:.8g}")
-    # FD truncation and the search's gamma_opt (extrapolated to ~1e-12) leave ~1e-6 here
-    assert abs(float(g_fc) / fd_fc - 1) < 1e-4
-    assert abs(float(g_m2) / fd_m2 - 1) < 1e-4
+    # observed 5e-7 and 8e-7 (FD truncation and the 1e-12 search resolution)
+    assert abs(float(g_fc) / fd_fc - 1) < 1e-5
+    assert abs(float(g_m2) / fd_m2 - 1) < 1e-5
     # the held level: gamma fixed at the result's gamma
     (h_fc, h_m2), _ = jax.grad(pipeline, argnums=(0, 1), has_aux=True)(fc, m2, gamma0)
     fh = lambda a, b: float(pipeline(a, b, gamma0)[0])
@@ -428,6 +436,38 @@ def test_gradients_match_finite_differences(robot_params, paper):
     # traced data never raise: an infeasible gamma under grad gives ok=False (NaN results)
     _, bad = jax.grad(pipeline, argnums=(0, 1), has_aux=True)(fc, m2, 0.5 * gamma0)
     assert not bool(bad)
+
+
+def test_gamma_opt_reverse_mode_branches():
+    """Reverse mode of d gamma_opt (the transposed tangent of the custom_jvp). NaN on every
+    plant entry where gamma_opt has no derivative (the binding code forced to "several" or
+    "none"), never a silent zero. And the branches of conditions that do not bind cannot
+    leak into the cotangent: on the paper plant the Y^-1 branch's Lyapunov operator (Y does
+    not blow up there, so its Y^-1 is garbage) was singular and its zero cotangent came
+    back as NaN (jax.grad NaN, jax.jvp finite). Reproduced here on a small plant by
+    poisoning X^-1 and Y^-1 with 1e300: the coupling derivative stays finite and unchanged."""
+    from jaxacrobot.control import hinf as H
+
+    G, nmeas, ncon = SUITE["random_stable_2"]()
+    P = tuple(jnp.asarray(np.asarray(M, dtype=float)) for M in (G.A, G.B, G.C, G.D))
+    iters = max(1, math.ceil(math.log2(math.log(1e12) / math.log1p(1e-7))))
+    search = H._gamma_search(*P, jnp.asarray(1e-6), jnp.asarray(1e6), nmeas=nmeas, ncon=ncon, iters=iters,
+                             are_items=())
+    assert BINDING[int(search.binding)] == "coupling"
+    zeros = tuple(jnp.zeros_like(M) for M in P)
+
+    def cotangent(s):
+        _, vjp = jax.vjp(lambda dP: H._gamma_opt_tangent(P, dP, s, nmeas=nmeas, ncon=ncon), zeros)
+        return vjp(jnp.ones(()))[0]
+
+    for code in ("several", "none"):
+        cts = cotangent(search._replace(binding=jnp.asarray(H._B[code], dtype=jnp.int32)))
+        assert all(bool(jnp.all(jnp.isnan(c))) for c in cts), code
+    clean = cotangent(search)
+    poisoned = cotangent(search._replace(Z=jnp.full_like(search.Z, 1e300)))
+    for a, b in zip(clean, poisoned):
+        assert bool(jnp.all(jnp.isfinite(b)))
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 # ---------------------------------------------------------------------------------------

@@ -949,7 +949,16 @@ def _gamma_opt_tangent(P, dP, search: _Search, *, nmeas, ncon):
         d = _are_data(s, g)
         return (d.A, d.G, d.Q), _gamma_lower_bound(s)
 
-    (dat, _), (dth, dbound) = jax.jvp(lambda th: data(th, safe_gamma), (P,), (tuple(dP),))
+    pick = [code == k for k in range(len(BINDING))]
+    # Each branch reads its theta tangent through ``where(selected, t, 0)``. Forward, the
+    # unselected branches are discarded by the select below whatever they hold; reverse,
+    # their linear maps may have non-finite coefficients (e.g. a Lyapunov operator built on
+    # the Y^-1 of a Y that does not blow up, singular), and the zero cotangent they receive
+    # would come back as 0 * inf = NaN. The transpose of the where zeroes it instead.
+    mask = lambda sel, T: jax.tree_util.tree_map(lambda t: jnp.where(sel, t, jnp.zeros_like(t)), T)
+    dP = tuple(dP)
+    (dat, _), (dth, _) = jax.jvp(lambda th: data(th, safe_gamma), (P,), (dP,))
+    _, dbound = jax.jvp(lambda th: data(th, safe_gamma)[1], (P,), (mask(pick[_B["d11"]], dP),))
     (_, _), (dg, _) = jax.jvp(lambda g: data(P, g), (safe_gamma,), (jnp.ones_like(safe_gamma),))
     d = _are_data(_scale(_partition(*P, nmeas, ncon)), safe_gamma)
     Xf, Yf = _finite(X), _finite(Y)
@@ -957,37 +966,41 @@ def _gamma_opt_tangent(P, dP, search: _Search, *, nmeas, ncon):
     # The theta direction (linear in dP) and the gamma direction (data only) are evaluated
     # separately, so the tangent is linear in dP as JAX sees it (transposable: jax.grad).
     one = lambda T3: tuple(M[None] for M in T3)
-    th, ga = one(dth), one(dg)
+    ga = one(dg)
+    th_for = lambda name: mask(pick[_B[name]], one(dth))
 
-    rc_th = _coupling_rates(d, Xf, Yf, *th)[0]
+    rc_th = _coupling_rates(d, Xf, Yf, *th_for("coupling"))[0]
     rc_ga = _coupling_rates(d, Xf, Yf, *ga)[0]
     g_coupling, ok_c = _ratio(rc_th, 2 * safe_gamma - rc_ga)
 
     def ham(i):
         sel = lambda T3: tuple(M[:, i] for M in T3)
-        q_th = _collision_rates(d.A[i], d.G[i], d.Q[i], *sel(th))[:, 0]
+        q_th = _collision_rates(d.A[i], d.G[i], d.Q[i], *sel(th_for(("x_hamiltonian", "y_hamiltonian")[i])))[:, 0]
         q_ga = _collision_rates(d.A[i], d.G[i], d.Q[i], *sel(ga))[:, 0]
         (r0, ok0), (r1, ok1) = _ratio(q_th[0], q_ga[0]), _ratio(q_th[1], q_ga[1])
         return -0.5 * (r0 + r1), ok0 & ok1
 
     def psd(i):
         sel = lambda T3: tuple(M[:, i] for M in T3)
-        rb_th = _blowup_rates(d.A[i], d.G[i], d.Q[i], Zs[i], *sel(th))[0]
+        rb_th = _blowup_rates(d.A[i], d.G[i], d.Q[i], Zs[i], *sel(th_for(("x_psd", "y_psd")[i])))[0]
         rb_ga = _blowup_rates(d.A[i], d.G[i], d.Q[i], Zs[i], *sel(ga))[0]
         r, ok = _ratio(rb_th, rb_ga)
         return -r, ok
 
     (h0, okh0), (h1, okh1), (p0, okp0), (p1, okp1) = ham(0), ham(1), psd(0), psd(1)
     zero = jnp.zeros((), gamma.dtype)
-    branches = [g_coupling, h0, h1, p0, p1, dbound, zero, zero * rc_th, zero * rc_th]
+    # "several" and "none": a zero that depends on every plant tangent through finite
+    # coefficients, so the NaN factor below reaches the cotangent of each (a masked branch
+    # would drop it: a silent zero under jax.grad)
+    lin0 = zero * sum(jnp.sum(t) for t in dP)
+    branches = [g_coupling, h0, h1, p0, p1, dbound, zero, lin0, lin0]
     oks = [ok_c, okh0, okh1, okp0, okp1, True, True, False, False]  # several, none: no derivative
-    pick = [code == k for k in range(len(BINDING))]
     ok = jnp.select(pick, [jnp.asarray(v) for v in oks], False)
     # Not differentiable ("several"), no gamma_opt ("none") or a degenerate rate: the result
     # times NaN (a data-only factor), so the NaN reaches forward and reverse derivatives
     # alike; a NaN constant branch would be dropped by the transpose (a silent zero under
     # jax.grad).
-    return jnp.select(pick, branches, zero * rc_th) * jnp.where(ok, 1.0, jnp.nan)
+    return jnp.select(pick, branches, lin0) * jnp.where(ok, 1.0, jnp.nan)
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(6, 7, 8, 9))
