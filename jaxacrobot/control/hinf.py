@@ -76,7 +76,7 @@ import numpy as np
 from jax import lax
 
 from jaxacrobot._types import Array
-from jaxacrobot.control.riccati import _balanced, _float_dtype, _solve_are_info
+from jaxacrobot.control.riccati import _after, _balanced, _float_dtype, _solve_are_info
 
 __all__ = [
     "BINDING",
@@ -481,13 +481,13 @@ def _solution_measures(A, G, Q, P, Z, z_rcond):
     min_eig = ev[0] / jnp.maximum(jnp.max(jnp.abs(ev)) + nu, tiny)
     # Near a blow-up (P large) P is inaccurate; Z = P^-1 from the subspace is not, and its
     # eigenvalue through zero marks the blow-up. Elsewhere Z may not exist (P singular).
-    Zz = _finite(Z / dd)
+    Zz = _finite(_after(Z / dd, ev))  # factorizations one at a time (riccati._after)
     z_min = jnp.linalg.eigvalsh(Zz)[0] * nu
     big = ev[-1] > _BIG * nu
     z_valid = big & (z_rcond > _Z_RCOND) & jnp.all(jnp.isfinite(Z))
     min_eig = jnp.where(z_valid, jnp.minimum(min_eig, z_min), min_eig)
     blowup = jnp.where(z_valid, z_min, nu / jnp.maximum(ev[-1], tiny))
-    lam = jnp.linalg.eigvals(Az - Gz @ Pz)
+    lam = jnp.linalg.eigvals(_after(Az - Gz @ Pz, z_min))
     normH = jnp.maximum(jnp.sqrt(2 * jnp.sum(Az**2) + jnp.sum(Gz**2) + jnp.sum(Qz**2)), tiny)
     # each eigenvalue's distance to the axis relative to its own size (plus a rounding-level
     # floor): a stiff plant's slow real modes (e.g. a weight pole at 1e-2 next to one at
@@ -598,9 +598,10 @@ def _evaluate(s: _Scaled, gamma, are_kwargs, gaps: bool = False):
     Zs, rc = lax.stop_gradient(r.Z), lax.stop_gradient(r.z_rcond)
     mins, blow, coll = jax.vmap(_solution_measures)(dA, dG, dQ, jnp.stack([Xs, Ys]), Zs, rc)
     nan = jnp.full((2,), jnp.nan, dtype=Xs.dtype)
-    gap = jax.vmap(_axis_gap)(dA, dG, dQ) if gaps else nan
     gamma_s = lax.stop_gradient(jnp.asarray(gamma, dtype=Xs.dtype))
-    rho = _spectral_radius_xy(Xs, Ys) / gamma_s**2
+    # every factorization after the previous one (riccati._after)
+    rho = _spectral_radius_xy(Xs, _after(Ys, coll)) / gamma_s**2
+    gap = jax.vmap(_axis_gap)(_after(dA, rho), dG, dQ) if gaps else nan
     bound = lax.stop_gradient(_gamma_lower_bound(s))
     # A stabilizing solution whose closed loop has eigenvalues at rounding distance of the
     # imaginary axis is not one: there, just past a collision of Hamiltonian eigenvalues on
@@ -782,8 +783,9 @@ def _bisect(s: _Scaled, gamma_min, gamma_max, iters, are_kwargs) -> _Search:
     # Hamiltonian's gap to the axis closes between hi and lo (from ~sqrt(hi - lo) to
     # rounding level); otherwise the solution passed through infinity (X >= 0 lost).
     d_lo, d_hi = _are_data(s, lo), _are_data(s, hi)
-    gap_lo = jax.vmap(_axis_gap)(d_lo.A, d_lo.G, d_lo.Q)
-    gap_hi = jax.vmap(_axis_gap)(d_hi.A, d_hi.G, d_hi.Q)
+    # factorizations one at a time (riccati._after)
+    gap_lo = jax.vmap(_axis_gap)(_after(d_lo.A, c_lo.rho, X, Y, Z), d_lo.G, d_lo.Q)
+    gap_hi = jax.vmap(_axis_gap)(_after(d_hi.A, gap_lo), d_hi.G, d_hi.Q)
     collided = gap_lo < 0.1 * gap_hi
     xh, yh = collided[0], collided[1]
     code = jnp.select(
@@ -793,11 +795,11 @@ def _bisect(s: _Scaled, gamma_min, gamma_max, iters, are_kwargs) -> _Search:
     )
     # Two conditions binding at once inside one equation: a repeated top eigenvalue of
     # X Y (coupling), or two eigenvalues of X^-1 (Y^-1) through zero together (blow-up).
-    ev, V = jnp.linalg.eigh(_finite(Y))
+    ev, V = jnp.linalg.eigh(_after(_finite(Y), gap_hi))
     Yh = (V * jnp.sqrt(jnp.maximum(ev, 0.0))[None, :]) @ V.T
     lxy = jnp.linalg.eigvalsh(Yh @ _finite(X) @ Yh)
     repeated_c = (lxy[-1] - lxy[-2]) <= _REPEATED * jnp.abs(lxy[-1])
-    lz = jax.vmap(lambda Zi: jnp.linalg.eigvalsh(_finite(Zi)))(Z)
+    lz = jax.vmap(lambda Zi: jnp.linalg.eigvalsh(_finite(Zi)))(_after(Z, lxy))
     repeated_z = jnp.abs(lz[:, 1]) <= 100 * jnp.abs(lz[:, 0])  # the second one as near zero
     code = jnp.where(
         ((code == _B["coupling"]) & repeated_c) | ((code == _B["x_psd"]) & repeated_z[0])
@@ -841,82 +843,86 @@ def _gamma_search(A, B, C, D, gamma_min, gamma_max, *, nmeas, ncon, iters, are_i
 # ---------------------------------------------------------------------------------------
 
 
-def _lyapunov_multi(M, Cs):
-    """Solutions ``P_k`` of ``M^T P + P M + C_k = 0`` for stacked ``Cs`` (one factorization)."""
-    n = M.shape[-1]
-    eye = jnp.eye(n, dtype=M.dtype)
-    L = jnp.kron(M.T, eye) + jnp.kron(eye, M.T)
-    x = jnp.linalg.solve(L, -Cs.reshape(Cs.shape[0], n * n).T)
-    return x.T.reshape(Cs.shape)
-
-
 def _finite(M):
     return jnp.where(jnp.isfinite(M), M, 0.0)
 
 
-def _balanced_tangents(A, G, Q, dAs, dGs, dQs):
-    """The data and stacked tangents in the Riccati solver's balanced coordinates."""
-    Az, Gz, Qz, dd = _balanced(A, G, Q, 4)
-    d = jnp.sqrt(jnp.diagonal(dd))
-    ra = d[None, :] / d[:, None]
-    return (Az, Gz, Qz, dd), (dAs * ra[None], dGs / dd[None], dQs * dd[None])
+def _kron_lyapunov(M):
+    """The ``n^2 x n^2`` operator of ``P -> M^T P + P M`` (row-major vec)."""
+    n = M.shape[-1]
+    eye = jnp.eye(n, dtype=M.dtype)
+    return jnp.kron(M.T, eye) + jnp.kron(eye, M.T)
 
 
-def _riccati_dP(A, G, Q, P, dAs, dGs, dQs):
-    """Stacked tangents of the stabilizing solution ``P`` (implicit function theorem)."""
-    (Az, Gz, Qz, dd), (dA, dG, dQ) = _balanced_tangents(A, G, Q, dAs, dGs, dQs)
-    Pz = _finite(P * dd)
+class _TangentFactors(NamedTuple):
+    """Coefficients of the linear maps of every binding condition's rate (data only), one
+    stacked factorization of the four Lyapunov operators and one batched eigendecomposition
+    of the two Hamiltonians, computed in sequence (:func:`_after`)."""
+
+    dd: Array  # (2, n, n) balancing of the X and Y equations
+    ra: Array  # (2, n, n) d_j / d_i
+    Pz: Array  # (2, n, n) X, Y in balanced coordinates
+    Zz: Array  # (2, n, n) X^-1, Y^-1 in balanced coordinates
+    lu: tuple  # LU of the operators (4, n^2, n^2): closed loops A - G P (X, Y), (A + Z Q)^T (X, Y)
+    x_ham: Array  # (2, 2n, 2) eigenvectors of the two Hamiltonian eigenvalues nearest the axis
+    v_z: Array  # (2, n) null directions of Z (the eigenvector of its smallest eigenvalue)
+    v_c: Array  # (n,) left eigenvector of X Y for rho (v^T X v = rho)
+    u_c: Array  # (n,) right eigenvector, X v
+    rho: Array  # () rho(X Y) (1 where not positive)
+
+
+def _tangent_factors(d: _AREData, X, Y, Z) -> _TangentFactors:
     T = lambda M: jnp.swapaxes(M, -1, -2)
-    Cs = T(dA) @ Pz + Pz @ dA - Pz @ dG @ Pz + dQ
-    dP = _lyapunov_multi(Az - Gz @ Pz, Cs)
-    return 0.5 * (dP + T(dP)) / dd[None]
-
-
-def _coupling_rates(d: _AREData, X, Y, dAs, dGs, dQs):
-    """d rho(X Y) for stacked data tangents (index 0 of dAs etc.: X data, 1: Y data)."""
-    dX = _riccati_dP(d.A[0], d.G[0], d.Q[0], X, dAs[:, 0], dGs[:, 0], dQs[:, 0])
-    dY = _riccati_dP(d.A[1], d.G[1], d.Q[1], Y, dAs[:, 1], dGs[:, 1], dQs[:, 1])
-    ev, V = jnp.linalg.eigh(Y)
-    Yh = (V * jnp.sqrt(jnp.maximum(ev, 0.0))[None, :]) @ V.T
-    lam, Zv = jnp.linalg.eigh(Yh @ X @ Yh)
-    lam, z = lam[-1], Zv[:, -1]
-    v = Yh @ z  # left eigenvector of X Y (v^T X Y = lam v^T), v^T X v = lam
-    u = X @ v  # right eigenvector
-    lam = jnp.where(lam > 0, lam, 1.0)
-    return jnp.einsum("i,kij,j->k", v, dX, v) + jnp.einsum("i,kij,j->k", u, dY, u) / lam
-
-
-def _collision_rates(A, G, Q, dAs, dGs, dQs):
-    """``x^H J dH x`` for the eigenvector x of the two Hamiltonian eigenvalues nearest the
-    imaginary axis (upper half plane), for stacked tangents: (2 eigenvectors, k)."""
-    (Az, Gz, Qz, _), (dA, dG, dQ) = _balanced_tangents(A, G, Q, dAs, dGs, dQs)
-    n = A.shape[-1]
-    H = _finite(_hamiltonian(Az, Gz, Qz))
+    Az, Gz, Qz, dd = jax.vmap(lambda a, g, q: _balanced(a, g, q, 4))(d.A, d.G, d.Q)
+    dvec = jnp.sqrt(jnp.diagonal(dd, axis1=1, axis2=2))
+    ra = dvec[:, None, :] / dvec[:, :, None]
+    Pz = _finite(jnp.stack([X, Y]) * dd)
+    Zz = _finite(Z / dd)
+    Ms = jnp.concatenate([Az - Gz @ Pz, T(Az + Zz @ Qz)])
+    lu = jax.scipy.linalg.lu_factor(jax.vmap(_kron_lyapunov)(Ms))
+    H = _after(_finite(jax.vmap(_hamiltonian)(Az, Gz, Qz)), lu)
     lam, V = jnp.linalg.eig(H)
     key = jnp.where(jnp.imag(lam) >= 0, jnp.abs(jnp.real(lam)), jnp.inf)
-    idx = jnp.argsort(key)[:2]
-    x = V[:, idx]  # (2n, 2)
+    idx = jnp.argsort(key, axis=-1)[:, :2]
+    x_ham = jnp.take_along_axis(V, idx[:, None, :], axis=2)
+    ev, W = jnp.linalg.eigh(_after(_finite(Y), lam, V))
+    Yh = (W * jnp.sqrt(jnp.maximum(ev, 0.0))[None, :]) @ W.T
+    lxy, Zv = jnp.linalg.eigh(Yh @ _finite(X) @ Yh)
+    v_c = Yh @ Zv[:, -1]
+    _, Vz = jnp.linalg.eigh(_after(Zz, lxy, Zv))
+    return _TangentFactors(dd=dd, ra=ra, Pz=Pz, Zz=Zz, lu=lu, x_ham=x_ham, v_z=Vz[:, :, 0], v_c=v_c,
+                           u_c=_finite(X) @ v_c, rho=jnp.where(lxy[-1] > 0, lxy[-1], 1.0))
+
+
+def _rates(f: _TangentFactors, dA, dG, dQ, masks):
+    """Rates of the binding conditions along one data tangent ``(dA, dG, dQ)`` (each (2, n, n),
+    X and Y equations): ``(coupling, (collision X, collision Y) per eigenvector (2, 2),
+    (blow-up X, blow-up Y))``, linear in the tangent. ``masks``: per condition (coupling,
+    x/y collision, x/y blow-up), whether its rate is wanted; the others read a zero tangent
+    (see :func:`_gamma_opt_tangent`). All four Lyapunov solves are one stacked solve."""
     T = lambda M: jnp.swapaxes(M, -1, -2)
+    m_c, m_h, m_b = masks
+    w = lambda sel, t: jnp.where(sel, t, jnp.zeros_like(t))
+    # balanced coordinates
+    dA, dG, dQ = dA * f.ra, dG / f.dd, dQ * f.dd
+    n = dA.shape[-1]
+    # Riccati tangents: (A - G P)^T dP + dP (A - G P) + (dA^T P + P dA - P dG P + dQ) = 0
+    a, g, q = (w(m_c, t) for t in (dA, dG, dQ))
+    Cp = T(a) @ f.Pz + f.Pz @ a - f.Pz @ g @ f.Pz + q
+    # Z = P^-1: (A + Z Q) dZ + dZ (A + Z Q)^T + (dA Z + Z dA^T + Z dQ Z - dG) = 0
+    a, g, q = (jnp.stack([w(m_b[i], t[i]) for i in range(2)]) for t in (dA, dG, dQ))
+    Cz = a @ f.Zz + f.Zz @ T(a) + f.Zz @ q @ f.Zz - g
+    rhs = -jnp.concatenate([Cp, Cz]).reshape(4, n * n, 1)
+    sol = jax.scipy.linalg.lu_solve(f.lu, rhs).reshape(4, n, n)
+    dP = 0.5 * (sol[:2] + T(sol[:2])) / f.dd
+    coupling = f.v_c @ dP[0] @ f.v_c + f.u_c @ dP[1] @ f.u_c / f.rho
+    blowup = jnp.einsum("ei,eij,ej->e", f.v_z, sol[2:], f.v_z)
     # J dH = [[-dQ, -dA^T], [-dA, dG]] (symmetric), so x^H J dH x is real
-    JdH = jnp.concatenate(
-        [jnp.concatenate([-dQ, -T(dA)], axis=-1), jnp.concatenate([-dA, dG], axis=-1)], axis=-2
-    )
-    xr, xi = jnp.real(x), jnp.imag(x)
-    q = jnp.einsum("ie,kij,je->ek", xr, JdH, xr) + jnp.einsum("ie,kij,je->ek", xi, JdH, xi)
-    return q
-
-
-def _blowup_rates(A, G, Q, Z, dAs, dGs, dQs):
-    """``v^T dZ v`` for ``Z = P^-1`` (singular where P blows up), v its null direction."""
-    (Az, Gz, Qz, dd), (dA, dG, dQ) = _balanced_tangents(A, G, Q, dAs, dGs, dQs)
-    Zz = _finite(Z / dd)
-    _, V = jnp.linalg.eigh(Zz)
-    v = V[:, 0]
-    T = lambda M: jnp.swapaxes(M, -1, -2)
-    # Z solves A Z + Z A^T + Z Q Z - G = 0: (A + Z Q) dZ + dZ (A + Z Q)^T = -(dA Z + Z dA^T + Z dQ Z - dG)
-    Cs = dA @ Zz + Zz @ T(dA) + Zz @ dQ @ Zz - dG
-    dZ = _lyapunov_multi(T(Az + Zz @ Qz), Cs)
-    return jnp.einsum("i,kij,j->k", v, dZ, v)
+    a, g, q = (jnp.stack([w(m_h[i], t[i]) for i in range(2)]) for t in (dA, dG, dQ))
+    JdH = jnp.concatenate([jnp.concatenate([-q, -T(a)], axis=-1), jnp.concatenate([-a, g], axis=-1)], axis=-2)
+    xr, xi = jnp.real(f.x_ham), jnp.imag(f.x_ham)
+    collision = jnp.einsum("bie,bij,bje->be", xr, JdH, xr) + jnp.einsum("bie,bij,bje->be", xi, JdH, xi)
+    return coupling, collision, blowup
 
 
 def _ratio(num, den):
@@ -950,41 +956,33 @@ def _gamma_opt_tangent(P, dP, search: _Search, *, nmeas, ncon):
         return (d.A, d.G, d.Q), _gamma_lower_bound(s)
 
     pick = [code == k for k in range(len(BINDING))]
-    # Each branch reads its theta tangent through ``where(selected, t, 0)``. Forward, the
-    # unselected branches are discarded by the select below whatever they hold; reverse,
-    # their linear maps may have non-finite coefficients (e.g. a Lyapunov operator built on
-    # the Y^-1 of a Y that does not blow up, singular), and the zero cotangent they receive
-    # would come back as 0 * inf = NaN. The transpose of the where zeroes it instead.
+    # Each condition's rate reads its theta tangent through ``where(selected, t, 0)``.
+    # Forward, the unselected rates are discarded by the select below whatever they hold;
+    # reverse, their linear maps may have non-finite coefficients (e.g. a Lyapunov operator
+    # built on the Y^-1 of a Y that does not blow up, singular), and the zero cotangent they
+    # receive would come back as 0 * inf = NaN. The transpose of the where zeroes it instead.
     mask = lambda sel, T: jax.tree_util.tree_map(lambda t: jnp.where(sel, t, jnp.zeros_like(t)), T)
     dP = tuple(dP)
     (dat, _), (dth, _) = jax.jvp(lambda th: data(th, safe_gamma), (P,), (dP,))
     _, dbound = jax.jvp(lambda th: data(th, safe_gamma)[1], (P,), (mask(pick[_B["d11"]], dP),))
     (_, _), (dg, _) = jax.jvp(lambda g: data(P, g), (safe_gamma,), (jnp.ones_like(safe_gamma),))
     d = _are_data(_scale(_partition(*P, nmeas, ncon)), safe_gamma)
-    Xf, Yf = _finite(X), _finite(Y)
-    Zs = _finite(lax.stop_gradient(search.Z))
+    f = _tangent_factors(d, X, Y, lax.stop_gradient(search.Z))
     # The theta direction (linear in dP) and the gamma direction (data only) are evaluated
     # separately, so the tangent is linear in dP as JAX sees it (transposable: jax.grad).
-    one = lambda T3: tuple(M[None] for M in T3)
-    ga = one(dg)
-    th_for = lambda name: mask(pick[_B[name]], one(dth))
-
-    rc_th = _coupling_rates(d, Xf, Yf, *th_for("coupling"))[0]
-    rc_ga = _coupling_rates(d, Xf, Yf, *ga)[0]
+    masks = (pick[_B["coupling"]], (pick[_B["x_hamiltonian"]], pick[_B["y_hamiltonian"]]),
+             (pick[_B["x_psd"]], pick[_B["y_psd"]]))
+    every = (True, (True, True), (True, True))
+    rc_ga, q_ga, rb_ga = _rates(f, *(_after(t, f.v_z) for t in dg), every)
+    rc_th, q_th, rb_th = _rates(f, *(_after(t, rc_ga, q_ga, rb_ga) for t in dth), masks)
     g_coupling, ok_c = _ratio(rc_th, 2 * safe_gamma - rc_ga)
 
     def ham(i):
-        sel = lambda T3: tuple(M[:, i] for M in T3)
-        q_th = _collision_rates(d.A[i], d.G[i], d.Q[i], *sel(th_for(("x_hamiltonian", "y_hamiltonian")[i])))[:, 0]
-        q_ga = _collision_rates(d.A[i], d.G[i], d.Q[i], *sel(ga))[:, 0]
-        (r0, ok0), (r1, ok1) = _ratio(q_th[0], q_ga[0]), _ratio(q_th[1], q_ga[1])
+        (r0, ok0), (r1, ok1) = _ratio(q_th[i, 0], q_ga[i, 0]), _ratio(q_th[i, 1], q_ga[i, 1])
         return -0.5 * (r0 + r1), ok0 & ok1
 
     def psd(i):
-        sel = lambda T3: tuple(M[:, i] for M in T3)
-        rb_th = _blowup_rates(d.A[i], d.G[i], d.Q[i], Zs[i], *sel(th_for(("x_psd", "y_psd")[i])))[0]
-        rb_ga = _blowup_rates(d.A[i], d.G[i], d.Q[i], Zs[i], *sel(ga))[0]
-        r, ok = _ratio(rb_th, rb_ga)
+        r, ok = _ratio(rb_th[i], rb_ga[i])
         return -r, ok
 
     (h0, okh0), (h1, okh1), (p0, okp0), (p1, okp1) = ham(0), ham(1), psd(0), psd(1)
@@ -1024,6 +1022,8 @@ def _gamma_opt_jvp(nmeas, ncon, iters, are_items, primals, tangents):
 
 def _synthesize(s: _Scaled, pl: _Plant, gamma, are_kwargs):
     c, r, _, _ = _evaluate(s, gamma, are_kwargs, gaps=True)
+    # the controller's solves after the conditions' factorizations (riccati._after)
+    r = r._replace(X=_after(r.X, c.x_gap, c.y_gap))
     K = _unscale(_central_controller(s, gamma, r), s, pl.D22)
     CL = _lft(pl, K)
     Acl = lax.stop_gradient(CL[0])

@@ -116,6 +116,27 @@ def _relative_residual(A, G, Q, X):
     return jnp.linalg.norm(_riccati_residual(A, G, Q, X)) / jnp.maximum(scale, tiny)
 
 
+def _after(x, *deps):
+    """``x``, as a value XLA can compute only once ``deps`` are: ``x - 0 |e|``, ``e`` an entry of
+    each (exactly ``x``, signed zeros included; a non-finite entry counts as 0).
+
+    jaxlib 0.10.2's batched LAPACK kernels (LU, QR, eig, eigh, ...) split a large batch
+    (batch times n^3 above 2e5) over XLA's CPU intra-op thread pool and block the calling
+    pool thread until the parts are done. Two such calls running at once on a 2-thread pool
+    (a 2-core machine) wait for each other for ever: every thread idles in
+    ``BlockingCounter::Wait`` under ``jax::ParallelBatchMap``. XLA runs independent
+    operations concurrently, so under ``vmap`` two independent factorizations can hang the
+    program; this data dependency runs them one after the other. (An
+    ``optimization_barrier`` is no ordering for XLA's CPU runtime, which schedules by the
+    buffers an operation reads.)
+    """
+    zero = jnp.zeros((), x.dtype)
+    for dep in jax.tree_util.tree_leaves(deps):
+        e = jnp.abs(jnp.real(dep.reshape(-1)[0])).astype(x.dtype)
+        zero = zero + 0.0 * jnp.where(jnp.isfinite(e), e, 0.0)
+    return x - zero
+
+
 def _matrix_sign(H: jax.Array, tol: float, max_iter: int) -> jax.Array:
     """Sign of ``H`` by the determinant-scaled Newton iteration Z <- (mu Z + (mu Z)^{-1}) / 2."""
     N = H.shape[-1]
@@ -195,7 +216,9 @@ def _sign_solution(A, G, Q, tol, max_iter, inverse=False):
     X = _sym(solve_triangular(Rm, Qm.T @ rhs, lower=False))
     if not inverse:
         return X
-    M2 = jnp.concatenate([W11 + eye, W21], axis=0)
+    # the second factorization only after the first solve (_after: two at once can hang a
+    # batched program)
+    M2 = _after(jnp.concatenate([W11 + eye, W21], axis=0), X)
     rhs2 = -jnp.concatenate([W12, W22 + eye], axis=0)
     Q2, R2 = jnp.linalg.qr(M2, mode="reduced")
     Z = _sym(solve_triangular(R2, Q2.T @ rhs2, lower=False))
@@ -225,7 +248,7 @@ def _stabilizing_solution(A, G, Q, tol, max_iter, refine, refine_rtol, inverse=F
         X = _newton_kleinman_step(A, G, Q, X)
         return k + 1, X, _relative_residual(A, G, Q, X)
 
-    init = (jnp.asarray(0), X, _relative_residual(A, G, Q, X))
+    init = (jnp.asarray(0), _after(X, *out[1:]) if inverse else X, _relative_residual(A, G, Q, X))
     _, X, _ = lax.while_loop(cond, body, init)
     return (X, out[1], out[2]) if inverse else X
 
@@ -239,7 +262,7 @@ def _stabilizing_solution_jvp(tol, max_iter, refine, refine_rtol, inverse, prima
     # Differentiating the Riccati equation:
     # (A - G X)^T dX + dX (A - G X) = -(dA^T X + X dA - X dG X + dQ).
     C = dA.T @ X + X @ dA - X @ dG @ X + dQ
-    dX = _sym(solve_lyapunov(A - G @ X, C))
+    dX = _sym(solve_lyapunov(_after(A - G @ X, *out) if inverse else A - G @ X, C))
     if inverse:
         return out, (dX, jnp.zeros_like(out[1]), jnp.zeros_like(out[2]))
     return X, dX
@@ -366,6 +389,8 @@ def _solve_are(A, G, Q, tol, max_iter, refine, refine_rtol, balance, rtol, inver
     Azs, Gzs, Qzs = (lax.stop_gradient(M) for M in (Az, Gz, Qz))
     finite = jnp.all(jnp.isfinite(Xzs))
     Acl = jnp.where(finite, Azs - Gzs @ Xzs, 0.0)  # eig of a NaN matrix is never needed
+    if inverse:  # after the factorizations of Z (_after)
+        Acl = _after(Acl, *(lax.stop_gradient(v) for v in out[1:]))
     hurwitz = jnp.max(jnp.real(jnp.linalg.eigvals(Acl))) < 0
     res = _relative_residual(As, Gs, Qs, Xs)
     bres = _subspace_backward_error(Azs, Gzs, Qzs, Xzs)
