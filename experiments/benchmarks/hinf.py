@@ -7,15 +7,16 @@ inputs, 1 control, 5 performance outputs, 4 measurements).
 Measured in one run, on the same plants:
 
 * one synthesis: ``jax.jit`` of ``hinfsyn`` (gamma bisection + central controller at
-  1.01 gamma_opt), cold (first call, compile included) and warm (median), against
+  (1 + 1e-4) gamma_opt, the default margin), cold (first call, compile included) and warm (median), against
   ``control.hinfsyn`` (SLICOT SB10AD via slycot, median);
 * a batch of cutoff settings (a 4 x 4 x 4 x 4 grid of fc1, fc2, fh, fn = 256 plants): one
   jitted program from the cutoffs (plant construction included) that vmaps the synthesis
   in chunks of 32 (``lax.map(..., batch_size=32)``), cold and warm, against a Python loop
-  of ``control.hinfsyn`` over the same, prebuilt plants. Chunks, because a single vmap over
-  ~100 or more of these plants intermittently hangs XLA's CPU runtime (jax 0.10.2; all
-  worker threads idle in the Eigen pool, as in PyAutoFit issue #1528 / jax #24219);
-  ``--chunk 0`` runs one unchunked vmap;
+  of ``control.hinfsyn`` over the same, prebuilt plants. Chunks by default: a single vmap
+  over ~100 or more of these plants used to hang XLA's CPU runtime (jaxlib 0.10.2's batched
+  LAPACK kernels deadlock two at a time on a 2-thread pool; docs/hinf.md, "Large vmaps on
+  CPU"); since the synthesis orders its factorizations, ``--chunk 0`` (one unchunked vmap)
+  ran 256 plants;
 
 and reports the largest relative difference between the two gamma_opt estimates; where they
 differ by more than 1e-3 it computes each closed loop's H-infinity norm independently
@@ -24,8 +25,8 @@ controller does not achieve). Prints
 one JSON line. Run from the repository root: ``python experiments/benchmarks/hinf.py``
 (``--settings-per-axis 2`` for a quick 16-plant run). It also runs the plant suite of
 tests/hinf_suite.py against SB10AD (``"suite"``: per plant the gamma difference, the
-closed-loop norm difference, the warm time per synthesis next to SB10AD's, and the failure
-count; ``--no-suite`` skips it).
+closed-loop norm difference, the warm time per synthesis next to SB10AD's, the binding
+condition, and the failure count; ``--no-suite`` skips it).
 """
 
 import os
@@ -195,6 +196,8 @@ def _suite(repeats, hinfsyn, hinf_norm, control):
     sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests"))
     from hinf_suite import SUITE
 
+    from jaxacrobot.control.hinf import BINDING
+
     rows, failures = {}, 0
     for name, make in SUITE.items():
         G, nmeas, ncon = make()
@@ -215,7 +218,8 @@ def _suite(repeats, hinfsyn, hinf_norm, control):
             t_jax = _median_time(lambda: jax.block_until_ready(syn(*P)), repeats)
             norm = hinf_norm(r.closed_loop)[0] if bool(r.ok) else math.inf
             fail = not (bool(r.ok) and norm <= float(r.gamma) * (1 + 1e-8) and norm <= 1.001 * ref + 1e-12)
-            row.update(gamma_opt=float(r.gamma_opt), gamma_rel_diff=float(float(r.gamma_opt) / gam_sb - 1),
+            row.update(gamma_opt=float(r.gamma_opt), binding=BINDING[int(r.binding)],
+                       gamma_rel_diff=float(float(r.gamma_opt) / gam_sb - 1),
                        closed_loop_norm_rel_diff=float(norm / ref - 1) if ref > 1e-9 else float(norm - ref),
                        jax_warm_s=round(t_jax, 5), sb10ad_s=round(t_sb, 5), failed=fail)
         except Exception as e:  # a failure is counted, not fatal
@@ -223,8 +227,13 @@ def _suite(repeats, hinfsyn, hinf_norm, control):
             row.update(error=str(e)[:200], failed=True, sb10ad_s=round(t_sb, 5))
         failures += int(fail)
         rows[name] = row
+    # gamma_opt on the gamma_min floor (1e-6: the optimum is 0, as on python-control's test
+    # plant) has no meaningful relative difference to SB10AD's ~1e-8
+    off_floor = [r for r in rows.values() if r.get("binding") != "gamma_min"]
     return {"plants": rows, "failures": failures, "count": len(rows),
-            "max_abs_gamma_rel_diff": max(abs(r.get("gamma_rel_diff", math.inf)) for r in rows.values())}
+            "max_abs_gamma_rel_diff_off_floor": max(abs(r.get("gamma_rel_diff", math.inf)) for r in off_floor),
+            "max_closed_loop_norm_rel_diff": max(r.get("closed_loop_norm_rel_diff", math.inf) for r in rows.values()),
+            "on_gamma_min_floor": [k for k, r in rows.items() if r.get("binding") == "gamma_min"]}
 
 
 if __name__ == "__main__":
