@@ -89,7 +89,7 @@ def _cmd_info(args) -> int:
     return 0
 
 
-def _run_map(spec, out_dir, label: str) -> dict:
+def _run_map(spec, out_dir, label: str, args) -> dict:
     from jaxacrobot.drivers import figures
     from jaxacrobot.drivers.output import Progress, json_bytes
     from jaxacrobot.drivers.roa import run_roa
@@ -101,6 +101,7 @@ def _run_map(spec, out_dir, label: str) -> dict:
             doc = run_roa(spec, progress=bar)
     finally:
         bar.close()
+    doc["provenance"] = _provenance(args, hinf=doc["design"]["kind"] == "hinf")
     _write(out_dir, {
         "roa.json": json_bytes(doc),
         "roa.png": lambda path: figures.plot_map(doc, path),
@@ -110,7 +111,9 @@ def _run_map(spec, out_dir, label: str) -> dict:
 
 
 def _summary(doc: dict) -> str:
-    return (f"{doc['name'] or 'roa'}: {doc['count']}/{doc['total']} converged "
+    frag = "" if not doc.get("fragile_count") else (f", {doc['fragile_count']} fragile: "
+                                                    f"{doc['count_range'][0]}-{doc['count_range'][1]}")
+    return (f"{doc['name'] or 'roa'}: {doc['count']}/{doc['total']} converged{frag} "
             f"({doc['sweep_s']:.2f} s sweep, {doc['devices']} device(s))")
 
 
@@ -119,7 +122,8 @@ def _cmd_roa(args) -> int:
     from jaxacrobot.drivers.roa import RoaSpec
 
     spec = _load(RoaSpec, args.config, args.set)
-    doc = _run_map(spec, args.out, f"roa {spec.name or args.config}")
+    _prefetch_provenance()
+    doc = _run_map(spec, args.out, f"roa {spec.name or args.config}", args)
     print(_summary(doc))
     return 0
 
@@ -145,16 +149,74 @@ def _cmd_response(args) -> int:
     return 0
 
 
+def _provenance(args, hinf: bool) -> dict:
+    """The ``"provenance"`` entry of the result files this command writes."""
+    from jaxacrobot.drivers.provenance import record
+
+    with _usage_errors(RuntimeError):
+        return record(" ".join(["jaxacrobot", *args.argv]), hinf=hinf)
+
+
+def _prefetch_provenance() -> None:
+    from jaxacrobot.drivers.provenance import prefetch
+
+    prefetch()
+
+
+def _cmd_fingerprint(args) -> int:
+    _setup_jax()
+    from jaxacrobot.drivers.provenance import compute_fingerprint, fingerprint
+
+    print(compute_fingerprint() if args.no_cache else fingerprint())
+    return 0
+
+
+_TUNE_METHODS = ("recommended", "gradient", "random", "cmaes", "nelder_mead", "recommended_no_gradient")
+
+
+def _tune_method_args(args) -> tuple[str, float, int] | None:
+    """``(method, budget_s, seed)`` of ``tune --method``, validated; None without ``--method``."""
+    import importlib.util
+    import math
+
+    if args.method is None:
+        for flag, value in (("--budget-s", args.budget_s), ("--seed", args.seed)):
+            if value is not None:
+                raise UsageError(f"{flag}: applies with --method")
+        return None
+    if args.method not in _TUNE_METHODS:
+        raise UsageError(f"--method: expected one of {', '.join(_TUNE_METHODS)}, got {args.method!r}")
+    budget = 120.0 if args.budget_s is None else args.budget_s
+    if not (math.isfinite(budget) and budget > 0):
+        raise UsageError(f"--budget-s: must be a finite number of seconds > 0, got {args.budget_s!r}")
+    seed = 0 if args.seed is None else args.seed
+    if seed < 0:
+        raise UsageError(f"--seed: expected an integer >= 0, got {seed}")
+    if args.method in ("cmaes", "recommended", "recommended_no_gradient") and importlib.util.find_spec("cma") is None:
+        raise UsageError(f"--method: {args.method} needs the cma package (pip install 'jaxacrobot[bench]')")
+    return args.method, float(budget), int(seed)
+
+
 def _cmd_tune(args) -> int:
+    method = _tune_method_args(args)
     _setup_jax(sweep_options=False)
-    from jaxacrobot.drivers.tune import TuneSpec, run_tune
+    from jaxacrobot.drivers.tune import TuneSpec, run_method_tune, run_tune
 
     spec = _load(TuneSpec, args.config, args.set)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} exists and is not a directory")
+    if method is not None:
+        with _usage_errors(ValueError):
+            doc, files = run_method_tune(spec, *method)
+        _write(out, files)
+        m = doc["method"]
+        print(f"tune {args.config}: {m['name']} (seed {m['seed']}, {m['wall_s']:.1f} s of {m['budget_s']:g} s, "
+              f"{m['simulations']} simulations): exact count {doc['count'] or 'none found'} -> {args.out}")
+        return 0
+    _prefetch_provenance()
     with _usage_errors(ValueError):
-        doc = run_tune(spec, out)
+        doc = run_tune(spec, out, provenance=_provenance(args, hinf=spec.controller.kind == "hinf"))
     before, after = doc.get("count_before"), doc.get("count_after")
     print(f"tune {args.config}: exact count {before} -> {after} of {doc.get('total')} -> {args.out}")
     return 0
@@ -166,9 +228,11 @@ def _cmd_synth(args) -> int:
     from jaxacrobot.drivers.synth import SynthSpec, run_synth
 
     spec = _load(SynthSpec, args.config, args.set)
+    _prefetch_provenance()
     with _usage_errors(ValueError):
         summary, files = run_synth(spec, log=lambda s: print(s, flush=True),
-                                   progress_factory=lambda label: Progress(label, unit="initial conditions"))
+                                   progress_factory=lambda label: Progress(label, unit="initial conditions"),
+                                   provenance=_provenance(args, hinf=True))
     _write(args.out, files)
     print(f"synth {spec.name or args.config}: gamma {summary['gamma']:.4g}, {len(summary['maps'])} maps -> {args.out}")
     return 0
@@ -193,9 +257,10 @@ def _cmd_reproduce(args) -> int:
     from jaxacrobot.drivers.roa import RoaSpec
 
     specs = [(p.stem, _load(RoaSpec, p)) for p in paths]  # all validated before any run
+    _prefetch_provenance()
     rows = []
     for stem, spec in specs:
-        doc = _run_map(spec, Path(args.out) / stem, f"reproduce {stem}")
+        doc = _run_map(spec, Path(args.out) / stem, f"reproduce {stem}", args)
         print(_summary(doc), flush=True)
         rows.append({"config": stem, "count": doc["count"], "total": doc["total"], "sweep_s": doc["sweep_s"]})
     _write(args.out, {"summary.json": json_bytes(rows)})
@@ -312,7 +377,16 @@ def _build_parser() -> argparse.ArgumentParser:
     tn = with_set(sub.add_parser("tune", help="gradient-based tuning of a design, verified by exact ROA counts"))
     tn.add_argument("config", help="tuning config (TOML), e.g. experiments/configs/tune_lqr_spong.toml")
     tn.add_argument("--out", required=True, help="output directory: result.json, history.csv, figures")
+    tn.add_argument("--method", default=None,
+                    help="run one tuner within a wall-clock budget instead: " + ", ".join(_TUNE_METHODS)
+                    + " (result.json, trace.csv, config.toml)")
+    tn.add_argument("--budget-s", type=float, default=None, help="with --method: wall-clock budget, s (default 120)")
+    tn.add_argument("--seed", type=int, default=None, help="with --method: the tuner's seed (default 0)")
     tn.set_defaults(func=_cmd_tune)
+
+    fp = sub.add_parser("fingerprint", help="the numerics fingerprint result files record (docs/results.md)")
+    fp.add_argument("--no-cache", action="store_true", help="compute it in this process instead of the cache")
+    fp.set_defaults(func=_cmd_fingerprint)
 
     rep = sub.add_parser("reproduce", help="every paper ROA map (Figs. 2, 3 and the r = 3/4 m LQR)")
     rep.add_argument("--out", required=True, help="output directory, one folder per config")
@@ -346,7 +420,9 @@ def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit status."""
     parser = _build_parser()
     try:
+        argv = sys.argv[1:] if argv is None else list(argv)
         args = parser.parse_args(argv)
+        args.argv = argv
         return args.func(args)
     except UsageError as err:
         print(f"jaxacrobot: error: {err}", file=sys.stderr)
