@@ -138,6 +138,10 @@ def cache_dir() -> Path:
     return Path(base) / "jaxacrobot"
 
 
+#: environment variables that set the BLAS thread count; the H-infinity fingerprint depends on it
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 def _versions() -> dict:
     import jaxlib
     import scipy
@@ -152,7 +156,9 @@ def _child_flags() -> str:
 
 def _cache_key() -> str:
     key = {"source": source_hash(), **_versions(), "xla_flags": _child_flags(),
-           "machine": platform.machine(), "processor": platform.processor(), "cores": os.cpu_count()}
+           "machine": platform.machine(), "processor": platform.processor(), "cores": os.cpu_count(),
+           # the LAPACK behind jaxlib's CPU kernels (scipy's OpenBLAS) rounds differently per thread count
+           "blas_threads": {k: os.environ.get(k) for k in BLAS_THREAD_VARIABLES}}
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:24]
 
 
