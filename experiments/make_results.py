@@ -41,8 +41,13 @@ def roa_configs() -> list[Path]:
     return sorted(p for p in CONFIGS.glob("*.toml") if p.stem.startswith(("fig", "wheel", "robot_")))
 
 
+#: the tuning runs whose results are committed (the other tuning configs are problems of the
+#: tuner benchmark, experiments/benchmarks/tuners.py, which records its own summary)
+TUNE_RESULTS = ("codesign_wheel", "tune_hinf_cutoffs", "tune_lqr_spong", "tune_lqr_wheel")
+
+
 def tune_configs() -> list[Path]:
-    return sorted(p for p in CONFIGS.glob("*.toml") if p.stem.startswith(("tune_", "codesign_")))
+    return [CONFIGS / f"{name}.toml" for name in TUNE_RESULTS]
 
 
 def run(stage: str, config: Path, dest: Path) -> None:
