@@ -55,5 +55,10 @@ def test_tune_objective_and_gradient_at_start_equal_0_1(name):
     assert float(ev.loss) == pytest.approx(ref["loss"], rel=1e-12, abs=1e-15)
     got = dict(zip(prob.parametrization.names, (float(g) for g in grad)))
     assert set(got) == set(ref["grad"])
+    # the loss is bit for bit 0.1's; the gradient to 1e-11: since the robust H-infinity work the
+    # Riccati solution's tangent is solved in the balanced coordinates (control/riccati.py
+    # _balanced), which rounds differently where balancing scales (the wheeled plant: up to
+    # 1.3e-12 relative; Spong's unchanged). The tangent itself is checked against central
+    # differences in tests/test_riccati_lqr.py and tests/test_tune.py.
     for path, want in ref["grad"].items():
-        assert got[path] == pytest.approx(want, rel=1e-12, abs=1e-15), path
+        assert got[path] == pytest.approx(want, rel=1e-11, abs=1e-15), path
