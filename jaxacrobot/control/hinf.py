@@ -76,7 +76,8 @@ import numpy as np
 from jax import lax
 
 from jaxacrobot._types import Array
-from jaxacrobot.control.riccati import _after, _balanced, _float_dtype, _solve_are_info
+from jaxacrobot.control.riccati import (_after, _balanced, _float_dtype, _hamiltonian, _lyapunov_operator,
+                                       _solve_are_info)
 
 __all__ = [
     "BINDING",
@@ -504,10 +505,6 @@ def _spectral_radius_xy(X, Y) -> Array:
     return jnp.max(jnp.linalg.eigvalsh(Yh @ X @ Yh))
 
 
-def _hamiltonian(A, G, Q):
-    return jnp.block([[A, -G], [-Q, -A.T]])
-
-
 def _axis_gap(A, G, Q) -> Array:
     """min |Re lambda| over the Hamiltonian's eigenvalues, relative to its Frobenius norm."""
     H = _hamiltonian(A, G, Q)
@@ -847,13 +844,6 @@ def _finite(M):
     return jnp.where(jnp.isfinite(M), M, 0.0)
 
 
-def _kron_lyapunov(M):
-    """The ``n^2 x n^2`` operator of ``P -> M^T P + P M`` (row-major vec)."""
-    n = M.shape[-1]
-    eye = jnp.eye(n, dtype=M.dtype)
-    return jnp.kron(M.T, eye) + jnp.kron(eye, M.T)
-
-
 class _TangentFactors(NamedTuple):
     """Coefficients of the linear maps of every binding condition's rate (data only), one
     stacked factorization of the four Lyapunov operators and one batched eigendecomposition
@@ -879,7 +869,7 @@ def _tangent_factors(d: _AREData, X, Y, Z) -> _TangentFactors:
     Pz = _finite(jnp.stack([X, Y]) * dd)
     Zz = _finite(Z / dd)
     Ms = jnp.concatenate([Az - Gz @ Pz, T(Az + Zz @ Qz)])
-    lu = jax.scipy.linalg.lu_factor(jax.vmap(_kron_lyapunov)(Ms))
+    lu = jax.scipy.linalg.lu_factor(jax.vmap(_lyapunov_operator)(Ms))
     H = _after(_finite(jax.vmap(_hamiltonian)(Az, Gz, Qz)), lu)
     lam, V = jnp.linalg.eig(H)
     key = jnp.where(jnp.imag(lam) >= 0, jnp.abs(jnp.real(lam)), jnp.inf)

@@ -79,6 +79,18 @@ def _sym(M: jax.Array) -> jax.Array:
     return 0.5 * (M + M.T)
 
 
+def _hamiltonian(A, G, Q):
+    """The Hamiltonian ``[[A, -G], [-Q, -A^T]]`` of the Riccati equation of (A, G, Q)."""
+    return jnp.block([[A, -G], [-Q, -A.T]])
+
+
+def _lyapunov_operator(A):
+    """The ``n^2 x n^2`` operator of ``X -> A^T X + X A`` in row-major vec:
+    ``vec(M X N) = (M kron N^T) vec(X)``, so ``A^T X -> kron(A^T, I)`` and ``X A -> kron(I, A^T)``."""
+    eye = jnp.eye(A.shape[-1], dtype=A.dtype)
+    return jnp.kron(A.T, eye) + jnp.kron(eye, A.T)
+
+
 def solve_lyapunov(A: jax.Array, C: jax.Array) -> jax.Array:
     """Solves the continuous Lyapunov equation ``A^T X + X A + C = 0``.
 
@@ -96,11 +108,7 @@ def solve_lyapunov(A: jax.Array, C: jax.Array) -> jax.Array:
         (n, n) solution ``X``.
     """
     n = A.shape[-1]
-    eye = jnp.eye(n, dtype=A.dtype)
-    # Row-major vec: vec(M X N) = (M kron N^T) vec(X),
-    # so A^T X -> kron(A^T, I) and X A -> kron(I, A^T).
-    L = jnp.kron(A.T, eye) + jnp.kron(eye, A.T)
-    x = jnp.linalg.solve(L, -C.reshape(n * n))
+    x = jnp.linalg.solve(_lyapunov_operator(A), -C.reshape(n * n))
     return x.reshape(n, n)
 
 
@@ -180,7 +188,7 @@ def _balancing_exponents(A, G, Q, sweeps):
     """
     n = A.shape[-1]
     N = 2 * n
-    H = jnp.block([[A, -G], [-Q, -A.T]])
+    H = _hamiltonian(A, G, Q)
     M = jnp.abs(H) * (1.0 - jnp.eye(N, dtype=H.dtype))
 
     def sweep(_, e):
@@ -205,7 +213,7 @@ def _sign_solution(A, G, Q, tol, max_iter, inverse=False):
     """
     n = A.shape[-1]
     eye = jnp.eye(n, dtype=A.dtype)
-    H = jnp.block([[A, -G], [-Q, -A.T]])
+    H = _hamiltonian(A, G, Q)
     W = _matrix_sign(H, tol, max_iter)
     W11, W12 = W[:n, :n], W[:n, n:]
     W21, W22 = W[n:, :n], W[n:, n:]
