@@ -75,7 +75,10 @@ def main(argv=None) -> int:
     bad = sorted(set(args.config or ()) - known)
     if bad:
         ap.error(f"--config: unknown config {bad[0]!r} (known: {', '.join(sorted(known))})")
-    chosen = (lambda cfgs: [c for c in cfgs if c.stem in args.config]) if args.config else (lambda cfgs: cfgs)
+
+    def chosen(cfgs: list[Path]) -> list[Path]:
+        return [c for c in cfgs if not args.config or c.stem in args.config]
+
     stages = args.only or ["roa", "synth", "surrogate", "tune", "tables"]
     if "roa" in stages:
         for cfg in chosen(roa_configs()):

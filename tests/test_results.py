@@ -106,6 +106,17 @@ def test_the_cache_key_follows_the_source(tmp_path, monkeypatch):
     assert provenance._cache_key() != key
 
 
+def test_the_cache_key_follows_the_blas_thread_count(monkeypatch):
+    # the H-infinity synthesis rounds differently under another BLAS thread count (docs/results.md)
+    for name in provenance.BLAS_THREAD_VARIABLES:
+        monkeypatch.delenv(name, raising=False)
+    key = provenance._cache_key()
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "1")
+    one = provenance._cache_key()
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "2")
+    assert len({key, one, provenance._cache_key()}) == 3
+
+
 def test_fingerprint_needs_float64():
     code = ("import jax; jax.config.update('jax_enable_x64', False)\n"
             "from jaxacrobot.drivers.provenance import compute_fingerprint\n"
