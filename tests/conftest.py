@@ -14,3 +14,22 @@ import jax
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 jax.config.update("jax_numpy_rank_promotion", "raise")
+
+import gc
+
+import pytest
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """Free every compiled XLA program after each test module.
+
+    Each CPU executable keeps its JIT code in memory maps of its own (about three per
+    program), and jit caches keep every program of the session alive: the whole suite
+    compiles enough programs to pass Linux's default ``vm.max_map_count`` (65530), after
+    which the next compilation segfaults. Clearing the caches between modules costs only the
+    recompiles of programs that two modules both use.
+    """
+    yield
+    jax.clear_caches()
+    gc.collect()
