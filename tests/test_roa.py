@@ -262,8 +262,10 @@ def test_compile_ahead_compiles_the_program_the_sweep_runs():
     assert compile_ahead(model.TorquePlant(p), c, g.x0, dt=0.002, criteria=crit).done()  # nothing left to compile
 
 
-def test_two_devices_give_the_identical_map(tmp_path):
-    script = tmp_path / "two.py"
+def test_one_two_and_three_devices_give_the_identical_map(tmp_path):
+    # the paper's class, the wheeled Acrobot, 361 runs: one queue per device
+    # (tests/test_device_independence.py checks the robot's and the H-infinity classes)
+    script = tmp_path / "three.py"
     script.write_text(
         "import jax, numpy as np, json\n"
         "jax.config.update('jax_enable_x64', True)\n"
@@ -277,16 +279,19 @@ def test_two_devices_give_the_identical_map(tmp_path):
         "cert = certify(model.TorquePlant(p), c, x, dt=0.002, tolerance_deg=5.0)\n"
         "kw = dict(dt=0.002, criteria=Criteria(5.0, 5.0, 720.0), certificate=cert)\n"
         "a = sweep(model.TorquePlant(p), c, g.x0, devices=1, **kw)\n"
-        "b = sweep(model.TorquePlant(p), c, g.x0, devices=2, **kw)\n"
-        "print(json.dumps({'n': len(jax.devices()), 'devices': b.devices, 'same': bool(\n"
-        "    np.array_equal(a.converged, b.converged) and np.array_equal(a.diverged, b.diverged)\n"
-        "    and np.array_equal(a.decided_s, b.decided_s)), 'count': a.count}))\n"
+        "same = []\n"
+        "for d in (2, 3):\n"
+        "    b = sweep(model.TorquePlant(p), c, g.x0, devices=d, **kw)\n"
+        "    same.append(b.devices == d and bool(np.array_equal(a.converged, b.converged)\n"
+        "        and np.array_equal(a.diverged, b.diverged) and np.array_equal(a.certified, b.certified)\n"
+        "        and np.array_equal(a.decided_s, b.decided_s)))\n"
+        "print(json.dumps({'n': len(jax.devices()), 'same': same, 'count': a.count}))\n"
     )
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=3"}
     out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 0, out.stderr
     rep = json.loads(out.stdout.strip().splitlines()[-1])
-    assert rep["n"] == 2 and rep["devices"] == 2 and rep["same"] and rep["count"] > 0
+    assert rep["n"] == 3 and rep["same"] == [True, True] and rep["count"] > 0
 
 
 # ---- configs -------------------------------------------------------------------------------

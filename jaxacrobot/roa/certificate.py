@@ -42,11 +42,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
-from jax.sharding import PartitionSpec
 
 from jaxacrobot.roa import interval as iv
 from jaxacrobot.roa import proof
-from jaxacrobot.roa.sweep import _DEFAULT_SLOTS, device_mesh, step_batch
+from jaxacrobot.roa.sweep import _DEFAULT_SLOTS, step_batch
 
 __all__ = ["Certificate", "certify", "lyapunov_matrix"]
 
@@ -73,13 +72,15 @@ class Certificate(NamedTuple):
 
 
 @functools.lru_cache(maxsize=64)
-def _probe(lanes, n_dev):
+def _probe(lanes):
     """The program ``(plant, controller, xi_eq, P, d, dt) -> (d_next, V(d_next) / V(d))``.
 
-    The sweep's step map at ``xi_eq + d``: ``d`` (k * lanes * n_dev, n) is stepped
-    ``lanes`` rows at a time with :func:`jaxacrobot.roa.sweep.step_batch`, the very step
-    of the sweep, sharded over the sweep's mesh of ``n_dev`` devices, so that the sweep
-    reuses this trace. It serves the screen of the proven set.
+    The sweep's step map at ``xi_eq + d``: ``d`` (k * lanes, n) is stepped ``lanes`` rows at
+    a time with :func:`jaxacrobot.roa.sweep.step_batch`, the very step of the sweep (which
+    reuses this trace), on one device whatever the number of devices: a program partitioned
+    over several devices compiles the step differently (:func:`jaxacrobot.roa.sweep._compiled`),
+    and the screen must not depend on the device count. It serves the screen of the proven
+    set.
     """
 
     def probe(plant, controller, xi_eq, P, d, dt):
@@ -97,12 +98,7 @@ def _probe(lanes, n_dev):
         V = lambda dd: jnp.einsum("bi,ij,bj->b", dd, P, dd)
         return d_next, V(d_next) / V(d)
 
-    if n_dev == 1:
-        return jax.jit(probe)
-    mesh = device_mesh(n_dev)
-    rep, ic = PartitionSpec(), PartitionSpec("ic")
-    return jax.jit(jax.shard_map(probe, mesh=mesh, in_specs=(rep, rep, rep, rep, ic, rep), out_specs=(ic, ic),
-                                 check_vma=False))
+    return jax.jit(probe)
 
 
 def lyapunov_matrix(A_d, dt: float, decay: float = 0.5):
@@ -322,7 +318,7 @@ def certify(
 def _screen(plant, controller, xi_eq, P, level, dt, directions, shells, seed):
     """``(max V(S(d)), samples)`` over random directions and the extremes of q1 on nested shells.
 
-    ``S`` is the sweep's compiled step (:func:`_probe`, sharded like a default sweep).
+    ``S`` is the sweep's compiled step (:func:`_probe`, on one device).
     """
     n = xi_eq.shape[0]
     rng = np.random.default_rng(seed)
@@ -334,14 +330,12 @@ def _screen(plant, controller, xi_eq, P, level, dt, directions, shells, seed):
     d = np.concatenate([w * math.sqrt(level * s) for s in shells])
     rows = d.shape[0]
     lanes = _DEFAULT_SLOTS
-    # shard like a default sweep (all devices of a single process)
-    n_dev = len(jax.devices()) if jax.process_count() == 1 else 1
-    padded = -(-rows // (lanes * n_dev)) * lanes * n_dev
+    padded = -(-rows // lanes) * lanes
     # numpy arguments (eager jnp constructors would each compile a program); dt as the sweep
     # passes it, with an explicit dtype (the shared trace needs equal types)
     d = np.concatenate([d, np.repeat(d[:1], padded - rows, axis=0)])
     dt_arg = jnp.asarray(dt, dtype=jax.dtypes.canonicalize_dtype(np.float64))
-    d_next, _ = _probe(lanes, n_dev)(plant, controller, xi_eq, P, d, dt_arg)
+    d_next, _ = _probe(lanes)(plant, controller, xi_eq, P, d, dt_arg)
     d_next = np.asarray(d_next)[:rows]
     v = np.einsum("bi,ij,bj->b", d_next, P, d_next)
     worst = float(np.max(v)) if np.all(np.isfinite(v)) else math.inf

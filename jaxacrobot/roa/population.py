@@ -7,7 +7,10 @@ controllers stacked on a leading axis, each with its own grid) by the paper's cr
 parameters of its run's design. One compiled program serves every population of the same
 shape, so a random search, a CMA-ES generation or a multi-start pays one compilation, and
 the runs are dealt to the devices in turn (run ``j`` to device ``j mod n_dev``), so every
-device gets an equal share of every design and the cores stay busy to the end.
+device gets an equal share of every design and the cores stay busy to the end. As for a
+single sweep, every device runs the one-device program on its own queue, at a lock-step
+width that does not depend on the device count (:func:`jaxacrobot.roa.sweep.queue_layout`),
+so the maps are the same, bit for bit, on any number of devices.
 
 Each slot's step is the single-design sweep's step map (:func:`jaxacrobot.roa.sweep.step_batch`'s
 RK4 of the closed loop) with the design's parameters as per-lane values instead of
@@ -29,7 +32,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import NamedSharding, PartitionSpec
 
 from jaxacrobot.control.controllers import closed_loop
 from jaxacrobot.roa.sweep import (
@@ -39,7 +41,10 @@ from jaxacrobot.roa.sweep import (
     _DIVERGED,
     Criteria,
     _slice,
-    device_mesh,
+    gather,
+    queue_calls,
+    queue_layout,
+    run_on_devices,
     run_queue,
 )
 from jaxacrobot.sim.integrate import rk4_step, whole_steps
@@ -57,7 +62,7 @@ class PopulationResult(NamedTuple):
         decided_s: simulated time at which the outcome became certain (s).
         active: (D,) the designs that were simulated.
         elapsed_s: wall-clock time of the sweep (s).
-        devices: number of devices the sweep was sharded over.
+        devices: number of devices the sweep was given (one queue each).
     """
 
     converged: np.ndarray
@@ -105,8 +110,8 @@ def _lane_step(tree, varies, shared, per_lane, comps, dt):
     return jax.vmap(one)(tuple(per_lane), tuple(comps))
 
 
-def _population_queue(steps, chunk, slots, slice_steps, sharded, tree, varies, shared, varying, xi0, design, xi_eqs,
-                      Ps, levels, q1s, dt, tol, lim):
+def _population_queue(steps, chunk, slots, slice_steps, tree, varies, shared, varying, xi0, design, xi_eqs, Ps, levels,
+                      q1s, dt, tol, lim):
     n_ic = xi0.shape[0]
 
     def lanes(idx):
@@ -120,19 +125,14 @@ def _population_queue(steps, chunk, slots, slice_steps, sharded, tree, varies, s
 
         return (lambda comps: _lane_step(tree, varies, shared, per_lane, comps, dt)), q1s[dsg], inside
 
-    return run_queue(steps, chunk, slots, slice_steps, False, sharded, lanes, xi0, tol, lim, jnp.int32(-1))
+    return run_queue(steps, chunk, slots, slice_steps, False, lanes, xi0, tol, lim, jnp.int32(-1))
 
 
 @functools.lru_cache(maxsize=32)
-def _compiled(steps, chunk, slots, slice_steps, n_dev, tree, varies):
-    fn = functools.partial(_population_queue, steps, chunk, slots, slice_steps, n_dev > 1, tree, varies)
-    if n_dev == 1:
-        return jax.jit(fn)
-    ic, rep = PartitionSpec("ic"), PartitionSpec()
-    sharded = jax.shard_map(fn, mesh=device_mesh(n_dev),
-                            in_specs=(rep, rep, ic, ic, rep, rep, rep, rep, rep, rep, rep),
-                            out_specs=(ic, ic), check_vma=False)
-    return jax.jit(sharded)
+def _compiled(steps, chunk, slots, slice_steps, tree, varies):
+    """The one-device program of one queue, run by every device on its own (as
+    :func:`jaxacrobot.roa.sweep._compiled`, which says why it is no ``shard_map``)."""
+    return jax.jit(functools.partial(_population_queue, steps, chunk, slots, slice_steps, tree, varies))
 
 
 @jax.jit
@@ -141,16 +141,11 @@ def _initial_states(controllers, x0s):
     return jax.vmap(lambda c, x: jnp.concatenate([x, jax.vmap(c.initial_state)(x)], axis=1))(controllers, x0s)
 
 
-def _shard(x, n_dev):
-    if n_dev == 1:
-        return jnp.asarray(x)
-    sharding = NamedSharding(device_mesh(n_dev), PartitionSpec("ic"))
-    return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
-
-
 class _Plan(NamedTuple):
     fn: object
-    args: tuple
+    calls: tuple  # (device, args) of the queues this process runs, in queue order
+    per_dev: int  # every queue's length
+    devices: tuple  # the devices that run a queue
     src: np.ndarray  # the run held at each queue position
     real: np.ndarray  # positions holding a run (not padding)
     shape: tuple  # (D, N)
@@ -216,29 +211,31 @@ def _plan(plants, controllers, x0s, dt, criteria, certificates, active, devices,
                 raise ValueError(f"certificates[{i}]: P has shape {np.shape(cert.P)}, expected ({n_xi}, {n_xi})")
             xi_eqs[i], Ps[i], levels[i] = cert.xi_eq, cert.P, cert.level
 
-    # deal the D*N runs to the devices in turn; the padding is non-finite (retired at once)
+    # deal the D*N runs to the queues in turn (position i of queue k holds run i * n_queues
+    # + k); the padding is non-finite (retired at once)
     M = D * N
-    per_dev = -(-M // n_dev)
-    pos = np.arange(per_dev * n_dev)
-    src = (pos % per_dev) * n_dev + pos // per_dev
+    slots, per_dev, n_queues = queue_layout(M, n_dev, _DEFAULT_SLOTS if slots is None else slots)
+    pos = np.arange(per_dev * n_queues)
+    src = (pos % per_dev) * n_queues + pos // per_dev
     real = src < M
     src_c = np.where(real, src, 0)
     flat = xi0.reshape(M, n_xi)[src_c]
     flat[~real] = np.nan
     design = np.where(real, src_c // N, 0).astype(np.int32)
-    slots = int(min(max(1, _DEFAULT_SLOTS if slots is None else slots), per_dev))
     # leaves equal in every design (the plant when only gains are tuned) stay shared scalars,
     # as in a single sweep: only what differs is loaded per lane
     varies = tuple(bool(not np.array_equal(a, np.broadcast_to(a[:1], a.shape), equal_nan=a.dtype.kind in "fc"))
                    for a in leaves)
     shared = tuple(a[0] for a, v in zip(leaves, varies) if not v)
     varying = tuple(a for a, v in zip(leaves, varies) if v)
-    fn = _compiled(steps, int(chunk), slots, _slice(steps, int(chunk)), n_dev, tree, varies)
+    fn = _compiled(steps, int(chunk), slots, _slice(steps, int(chunk)), tree, varies)
     scalar = lambda v: jnp.asarray(v, dtype=float_type)
-    args = (shared, varying, _shard(flat, n_dev), _shard(design, n_dev), jnp.asarray(xi_eqs, float_type),
-            jnp.asarray(Ps, float_type), jnp.asarray(levels, float_type), jnp.asarray(q1s, float_type), scalar(dt),
-            scalar(math.radians(criteria.tolerance_deg)), scalar(math.radians(criteria.limit_deg)))
-    return _Plan(fn, args, src, real, (D, N), act, float(dt), n_dev)
+    rest = (jnp.asarray(xi_eqs, float_type), jnp.asarray(Ps, float_type), jnp.asarray(levels, float_type),
+            jnp.asarray(q1s, float_type), scalar(dt), scalar(math.radians(criteria.tolerance_deg)),
+            scalar(math.radians(criteria.limit_deg)))
+    devs = tuple(jax.devices()[:n_queues])
+    calls = queue_calls(devs, per_dev, (flat, design), lambda f, d: (shared, varying, f, d) + rest)
+    return _Plan(fn, calls, per_dev, devs, src, real, (D, N), act, float(dt), n_dev)
 
 
 _ahead_pool = None
@@ -263,7 +260,7 @@ def compile_designs_ahead(plants, controllers, x0s, *, dt: float, criteria: Crit
         _ahead_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="jaxacrobot-population")
 
     def warm():
-        jax.block_until_ready(plan.fn(*plan.args))
+        run_on_devices(plan.fn, plan.calls)
         _ran.add(_key(plan))
 
     return _ahead_pool.submit(warm)
@@ -273,7 +270,9 @@ _ran: set = set()  # programs (with their argument types) that have run
 
 
 def _key(plan: _Plan):
-    return (plan.fn, tuple((np.shape(a), str(a.dtype)) for a in jax.tree_util.tree_leaves(plan.args)))
+    args = plan.calls[0][1] if plan.calls else ()
+    return (plan.fn, tuple(d.id for d in plan.devices),
+            tuple((np.shape(a), str(a.dtype)) for a in jax.tree_util.tree_leaves(args)))
 
 
 def sweep_designs(
@@ -303,8 +302,10 @@ def sweep_designs(
             :class:`~jaxacrobot.roa.certificate.Certificate` of that design or None.
         active: (D,) bool, the designs to simulate (default all); the others report no
             converged run.
-        devices: devices to shard over (default: all).
-        slots: runs integrated in lock-step per device (default 64).
+        devices: devices to split the runs over (default: all); the maps are the same,
+            bit for bit, for every device count.
+        slots: runs integrated in lock-step on each device (default 64, at most D * N; the
+            same for every device count).
         chunk: at most this many steps between retirements (the largest divisor of the
             horizon's step count not above it).
         q1_star: (D,) link-1 references (rad); default each controller's ``x_eq[0]``.
@@ -314,8 +315,8 @@ def sweep_designs(
     """
     plan = _plan(plants, controllers, x0s, dt, criteria, certificates, active, devices, slots, chunk, q1_star)
     t0 = time.perf_counter()
-    status, decided = plan.fn(*plan.args)
-    status, decided = np.asarray(status), np.asarray(decided)
+    outs = run_on_devices(plan.fn, plan.calls)
+    status, decided = (gather([o[i] for o in outs], plan.per_dev, plan.devices) for i in (0, 1))
     elapsed = time.perf_counter() - t0
     _ran.add(_key(plan))
     D, N = plan.shape

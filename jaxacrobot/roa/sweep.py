@@ -1,4 +1,4 @@
-"""The vmapped, sharded region-of-attraction sweep.
+"""The vmapped region-of-attraction sweep, one work queue per device.
 
 Each initial condition is simulated with fixed-step RK4 on the closed loop
 (plant + controller state) and classified by the paper's criteria (Sec. II):
@@ -22,9 +22,13 @@ round robin: a run still undecided after a slice of 1/40 of the horizon in its s
 is suspended to the back of the queue and resumes on its next turn, so the few long
 runs share the slots with the rest and finish together instead of straggling one by
 one behind a drained queue (suspending and resuming changes nothing in a run).
-Shapes stay static, so one compiled program serves a whole map. The
-initial-condition axis is sharded over a :class:`jax.sharding.Mesh` of all
-devices with ``shard_map``; each device runs its own queue.
+Shapes stay static, so one compiled program serves a whole map. On several devices
+the initial conditions are split into one queue per device, and every device runs the
+one-device program on its own queue, all at once (:func:`run_on_devices`); not a
+``shard_map``, which XLA compiles through another pipeline, so that a map would depend
+on the device count (:func:`_compiled`). The lock-step width depends on the grid and
+``slots`` only, never on the device count, so a map is the same, bit for bit, on any
+number of devices (tests/test_device_independence.py).
 
 The per-step cost is what XLA's CPU fusion makes of the step: states are kept as one
 array per component and the RK4 stages combine components directly (no stacked
@@ -107,7 +111,8 @@ class SimOptions:
 
     Attributes:
         dt: RK4 step (s); the horizon must be a whole number of steps.
-        devices: devices to shard the initial conditions over (0 = all).
+        devices: devices to split the initial conditions over (0 = all); the map is the
+            same, bit for bit, for every device count.
         early_retirement: retire converged runs as soon as they enter a certified Lyapunov
             sublevel set (:mod:`jaxacrobot.roa.certificate`); False runs every initial
             condition to the horizon (divergence still ends a run at once).
@@ -136,7 +141,8 @@ class SweepResult(NamedTuple):
         certified: decided early by the Lyapunov certificate (subset of converged).
         decided_s: simulated time at which the outcome became certain (s).
         elapsed_s: wall-clock time of the sweep (s).
-        devices: number of devices the sweep was sharded over.
+        devices: number of devices the sweep was given (one queue each; a map that fits
+            the lock-step width runs on one).
     """
 
     converged: np.ndarray
@@ -157,16 +163,16 @@ class SweepResult(NamedTuple):
 _DEFAULT_SLOTS = 64
 
 _REPORT_EVERY = 32  # chunks between progress reports (the last one is reported by sweep() itself)
-# progress sinks of the sweeps running now, by the tag their program reports with (a
-# compile_ahead warm-up reports with tag -1, which has none)
+# progress sinks of the sweeps running now, by the tag their program reports with, one per
+# device's queue (a compile_ahead warm-up reports with tag -1, which has none)
 _progress_sinks: dict = {}
 _progress_tags = itertools.count()
 
 
-def _report(tag, shard, done, total):
+def _report(tag, done, total):
     sink = _progress_sinks.get(int(tag))
     if sink is not None:
-        sink(int(shard), int(done), int(total))
+        sink(int(done), int(total))
 
 
 @jax.jit
@@ -195,8 +201,8 @@ def step_batch(plant, controller, comps, dt):
     return jax.vmap(lambda c: rk4_step(field, c, None, dt))(tuple(comps))
 
 
-def _queue_sweep(steps, chunk, slots, slice_steps, report, sharded, plant, controller, x0s, xi_eq, P, level, q1_star,
-                 dt, tol, lim, tag):
+def _queue_sweep(steps, chunk, slots, slice_steps, report, plant, controller, x0s, xi_eq, P, level, q1_star, dt, tol,
+                 lim, tag):
     """Run one device's work queue. Returns (status int8 (N,), decided_step int32 (N,))."""
     xi0 = jnp.concatenate([x0s, jax.vmap(controller.initial_state)(x0s)], axis=1)
     step_all = lambda comps: step_batch(plant, controller, comps, dt)
@@ -205,11 +211,11 @@ def _queue_sweep(steps, chunk, slots, slice_steps, report, sharded, plant, contr
         d = jnp.stack(xi) - xi_eq[:, None]
         return jnp.einsum("ib,ij,jb->b", d, P, d) <= level
 
-    return run_queue(steps, chunk, slots, slice_steps, report, sharded, lambda idx: (step_all, q1_star, inside), xi0,
-                     tol, lim, tag)
+    return run_queue(steps, chunk, slots, slice_steps, report, lambda idx: (step_all, q1_star, inside), xi0, tol, lim,
+                     tag)
 
 
-def run_queue(steps, chunk, slots, slice_steps, report, sharded, lanes, xi0, tol, lim, tag):
+def run_queue(steps, chunk, slots, slice_steps, report, lanes, xi0, tol, lim, tag):
     """One device's work queue over the closed-loop initial states ``xi0`` (N, n_xi).
 
     ``lanes(idx)`` gives, for the initial conditions ``idx`` (slots,) now in the slots (``N``
@@ -217,7 +223,8 @@ def run_queue(steps, chunk, slots, slice_steps, report, sharded, lanes, xi0, tol
     of (slots,) components), the link-1 reference ((slots,) or a scalar) and the
     certificate's test ``inside(components) -> (slots,) bool``. :func:`sweep` runs one design
     (``lanes`` ignores ``idx``); :func:`jaxacrobot.roa.population.sweep_designs` a population,
-    each slot with its own design. Returns (status int8 (N,), decided_step int32 (N,)).
+    each slot with its own design. Progress is reported under ``tag``, one per device's queue.
+    Returns (status int8 (N,), decided_step int32 (N,)).
     """
     n_ic = xi0.shape[0]
     n_xi = xi0.shape[1]
@@ -281,10 +288,8 @@ def run_queue(steps, chunk, slots, slice_steps, report, sharded, lanes, xi0, tol
         xi, count, first = _unpack(rows, n_xi)
         start = jnp.where(free, count, start)
         if report:  # every _REPORT_EVERY chunks: a host callback costs about as much as a chunk
-            shard = jax.lax.axis_index("ic") if sharded else 0
             done = jnp.sum(status != _PENDING)
-            jax.lax.cond(it % _REPORT_EVERY == 0, lambda: jax.debug.callback(_report, tag, shard, done, n_ic),
-                         lambda: None)
+            jax.lax.cond(it % _REPORT_EVERY == 0, lambda: jax.debug.callback(_report, tag, done, n_ic), lambda: None)
         return xi, count, first, start, idx, ring, head, tail, queue, status, decided, it + 1
 
     queue = jnp.concatenate([xi0, jnp.zeros((n_ic, 1), xi0.dtype), jnp.full((n_ic, 1), -1, xi0.dtype)], axis=1)
@@ -310,39 +315,107 @@ def _slice(steps: int, chunk: int) -> int:
 
 
 def device_mesh(n_dev: int) -> Mesh:
-    """The 1-D mesh ``("ic",)`` over the first ``n_dev`` devices that sweeps shard over.
+    """The 1-D mesh ``("ic",)`` over the first ``n_dev`` devices.
 
-    Everything sharded like a sweep builds its mesh here (the certificate's probe shares
-    the sweep's traced step only under an equal mesh).
+    A sweep's queues run on these devices (and are gathered over this mesh across
+    processes); the tuning surrogate (:mod:`jaxacrobot.tune.objective`) shards over it.
     """
     return Mesh(np.array(jax.devices()[:n_dev]), ("ic",))
 
 
 @functools.lru_cache(maxsize=64)
-def _compiled(steps, chunk, slots, slice_steps, n_dev, report):
-    fn = functools.partial(_queue_sweep, steps, chunk, slots, slice_steps, report, n_dev > 1)
-    if n_dev == 1:
-        return jax.jit(fn)
-    mesh = device_mesh(n_dev)
-    ic, rep = PartitionSpec("ic"), PartitionSpec()
-    sharded = jax.shard_map(
-        fn, mesh=mesh,
-        in_specs=(rep, rep, ic, rep, rep, rep, rep, rep, rep, rep, rep),
-        out_specs=(ic, ic), check_vma=False,
-    )
-    return jax.jit(sharded)
+def _compiled(steps, chunk, slots, slice_steps, report):
+    """The one-device program of one queue; on several devices each runs it on its own queue.
+
+    Not a ``shard_map``: XLA compiles a program partitioned over several devices through its
+    SPMD partitioner, whose clean-up passes (common-subexpression elimination among them)
+    run before the algebraic simplifier, and a one-device program without them. The
+    simplifier's rewrites depend on how many uses a value has: ``a / sqrt(b)`` becomes
+    ``a * rsqrt(b)``, which rounds differently, only for a ``sqrt`` with one use, so the
+    torque-lag and pneumatic plants' moment arm (``C F sin(s) / S``, whose ``S`` the linkage
+    computes twice until CSE merges the two) rounded apart in the last bit, and a
+    trajectory near the basin's edge turned that into another outcome. The same one-device
+    program on every device computes the same step whatever the device count.
+    """
+    return jax.jit(functools.partial(_queue_sweep, steps, chunk, slots, slice_steps, report))
+
+
+def queue_layout(n_runs: int, n_dev: int, slots: int) -> tuple[int, int, int]:
+    """How ``n_runs`` runs are split into queues: ``(width, per_dev, n_queues)``.
+
+    ``width`` is the lock-step width, ``min(slots, n_runs)`` whatever the device count;
+    ``n_queues`` queues (one per device, at most ``n_dev``) take ``ceil(n_runs / n_dev)``
+    runs each (the last one fewer) and are padded up to ``per_dev``, at least the width.
+    Runs move between slots (the round robin), differently for each split, so a map is
+    independent of the device count when every slot computes alike at one width: the width
+    is never the device count's, and runs that fit the width run in one queue, the
+    one-device sweep's. (At the default 64 slots every lane of the package's loops computes
+    alike, tests/test_device_independence.py; a matrix-product kernel can treat the last
+    lane of some widths apart, e.g. 49 for a dynamic controller, so a ``slots`` of such a
+    width can make a map depend on the device count.)
+    """
+    width = int(min(max(1, slots), n_runs))
+    if n_runs <= width or n_dev == 1:
+        return width, n_runs, 1
+    block = -(-n_runs // n_dev)
+    return width, max(block, width), -(-n_runs // block)
+
+
+def run_on_devices(fn, calls) -> list:
+    """``fn(*args)`` for every ``(device, args)`` of ``calls``, all at once (a thread each).
+
+    ``args`` holds the device's queue committed to it, so each call runs there (the
+    executable is compiled once per device, from the same program). Returns the outputs in
+    the order of ``calls``, ready.
+    """
+    run = lambda call: jax.block_until_ready(fn(*call[1]))
+    if len(calls) <= 1:
+        return [run(call) for call in calls]
+    with concurrent.futures.ThreadPoolExecutor(len(calls), thread_name_prefix="jaxacrobot-device") as pool:
+        return list(pool.map(run, calls))
+
+
+def gather(parts, per_dev: int, devices) -> np.ndarray:
+    """The queues' outputs (this process's, in queue order) as one numpy array of every queue."""
+    if len(devices) == 1 or jax.process_count() == 1:
+        return np.concatenate([np.asarray(a) for a in parts])
+    # under jax.distributed each process ran the queues of its own devices: assemble the
+    # global array over the queues' devices and gather it everywhere
+    from jax.experimental import multihost_utils
+
+    shape = (per_dev * len(devices),) + parts[0].shape[1:]
+    sharding = NamedSharding(Mesh(np.array(devices), ("ic",)), PartitionSpec("ic"))
+    return np.asarray(multihost_utils.process_allgather(
+        jax.make_array_from_single_device_arrays(shape, sharding, list(parts)), tiled=True))
+
+
+def queue_calls(devices, per_dev: int, queues: tuple, make_args) -> tuple:
+    """``(device, args)`` of the queues this process runs: queue ``k`` (rows ``k * per_dev``
+    to ``(k + 1) * per_dev - 1`` of each array of ``queues``) on ``devices[k]``, with
+    ``make_args(*queue_k)``.
+
+    One queue runs as the one-device sweep does, on the default device (under
+    ``jax.distributed`` every process computes it); several are committed to their devices.
+    """
+    if len(devices) == 1:
+        return ((devices[0], make_args(*(jnp.asarray(q) for q in queues))),)
+    return tuple((dev, make_args(*(jax.device_put(q[k * per_dev:(k + 1) * per_dev], dev) for q in queues)))
+                 for k, dev in enumerate(devices) if dev.process_index == jax.process_index())
 
 
 class _Plan(NamedTuple):
     fn: Callable
-    args: tuple
-    key: tuple  # what the compiled program depends on
+    calls: tuple  # (device, args) of the queues this process runs, in queue order
+    key: tuple  # what the compiled programs depend on
     n_ic: int
     n_dev: int
+    per_dev: int  # every queue's length
+    devices: tuple  # the devices that run a queue
+    src: np.ndarray  # the initial condition at each position of the queues (-1: padding)
 
 
 def _plan(plant, controller, x0s, dt, criteria, certificate, devices, slots, chunk, report, q1_star, warm_up=False):
-    """Validate a sweep's arguments; the compiled program and its arguments."""
+    """Validate a sweep's arguments; the compiled program and its calls."""
     if not isinstance(criteria, Criteria):
         raise ValueError(f"criteria: expected a Criteria, got {type(criteria).__name__}")
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
@@ -365,14 +438,18 @@ def _plan(plant, controller, x0s, dt, criteria, certificate, devices, slots, chu
         raise ValueError(f"dt: {steps} steps exceed what a {float_type} queue can count exactly "
                          "(enable jax_enable_x64)")
     chunk = max(k for k in range(1, max(1, int(chunk)) + 1) if steps % k == 0)
-    per_dev = -(-n_ic // n_dev)
-    if slots is None:
-        slots = _DEFAULT_SLOTS
-    slots = int(min(max(1, slots), per_dev))
-    pad = per_dev * n_dev - n_ic
-    # padding repeats the set point: decided at once, and dropped below
-    x_pad = np.tile(_plant_eq(x0s, np.asarray(controller.x_eq, dtype=float)), (pad, 1))
-    x_all = np.concatenate([x0s, x_pad], axis=0)
+    slots, per_dev, n_queues = queue_layout(n_ic, n_dev, _DEFAULT_SLOTS if slots is None else slots)
+    # queue k holds runs k * block .. (k + 1) * block - 1, padded up to per_dev with
+    # non-finite states, which diverge in their first chunk and are dropped below
+    block = -(-n_ic // n_queues)
+    x_all = np.full((per_dev * n_queues, n_plant), np.nan)
+    for k in range(n_queues):
+        part = x0s[k * block:(k + 1) * block]
+        x_all[k * per_dev:k * per_dev + part.shape[0]] = part
+    src = np.full(per_dev * n_queues, -1)
+    for k in range(n_queues):
+        n_k = min(block, n_ic - k * block)
+        src[k * per_dev:k * per_dev + n_k] = np.arange(k * block, k * block + n_k)
 
     n_xi = n_plant + controller.state_size
     if certificate is None:
@@ -384,16 +461,19 @@ def _plan(plant, controller, x0s, dt, criteria, certificate, devices, slots, chu
 
     if warm_up:  # non-finite states: every run diverges in its first chunk
         x_all = np.full_like(x_all, np.nan)
-    static = (steps, int(chunk), slots, _slice(steps, int(chunk)), n_dev, report)
+    static = (steps, int(chunk), slots, _slice(steps, int(chunk)), report)
     fn = _compiled(*static)
     scalar = lambda v: jnp.asarray(v, dtype=float_type)  # explicit dtype: equal avals whatever the source
-    args = (plant, controller, _shard(x_all, n_dev), jnp.asarray(xi_eq, float_type), jnp.asarray(P, float_type),
-            scalar(level), scalar(float(controller.x_eq[0] if q1_star is None else q1_star)), scalar(dt),
-            scalar(math.radians(criteria.tolerance_deg)), scalar(math.radians(criteria.limit_deg)),
-            jnp.asarray(-1, jnp.int32))  # progress tag: sweep() replaces it
+    shared = (jnp.asarray(xi_eq, float_type), jnp.asarray(P, float_type), scalar(level),
+              scalar(float(controller.x_eq[0] if q1_star is None else q1_star)), scalar(dt),
+              scalar(math.radians(criteria.tolerance_deg)), scalar(math.radians(criteria.limit_deg)),
+              jnp.asarray(-1, jnp.int32))  # progress tag: sweep() replaces it
+    queue_devices = tuple(jax.devices()[:n_queues])
+    calls = queue_calls(queue_devices, per_dev, (x_all,), lambda q: (plant, controller, q) + shared)
     leaves, tree = jax.tree.flatten((plant, controller))
-    key = (static, x_all.shape, tree, tuple((np.shape(v), str(getattr(v, "dtype", type(v).__name__))) for v in leaves))
-    return _Plan(fn, args, key, n_ic, n_dev)
+    key = (static, per_dev, tuple(d.id for d in queue_devices), tree,
+           tuple((np.shape(v), str(getattr(v, "dtype", type(v).__name__))) for v in leaves))
+    return _Plan(fn, calls, key, n_ic, n_dev, per_dev, queue_devices, src)
 
 
 _ahead: dict = {}  # plan key -> Future of a warm-up call (compile_ahead)
@@ -429,7 +509,7 @@ def compile_ahead(plant, controller, x0s, *, dt: float, criteria: Criteria = Cri
         elif fut is None:
             if _ahead_pool is None:
                 _ahead_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="jaxacrobot-compile")
-            fut = _ahead_pool.submit(lambda: jax.block_until_ready(plan.fn(*plan.args)))
+            fut = _ahead_pool.submit(run_on_devices, plan.fn, plan.calls)
             _ahead[plan.key] = fut
     return fut
 
@@ -476,9 +556,10 @@ def sweep(
         criteria: horizon, tolerance and limit.
         certificate: a :class:`jaxacrobot.roa.certificate.Certificate` for early
             retirement of converged runs, or None for none (divergence still retires).
-        devices: devices to shard over (default: all).
-        slots: trajectories integrated in lock-step per device (default 64, at
-            most N per device).
+        devices: devices to split the initial conditions over (default: all); the map
+            is the same, bit for bit, for every device count.
+        slots: trajectories integrated in lock-step on each device (default 64, at
+            most N; the same for every device count).
         chunk: at most this many steps between retirements (the largest divisor
             of the horizon's step count not above it is used).
         progress: optional ``progress(done, total)`` called from the host as
@@ -493,25 +574,31 @@ def sweep(
     plan = _plan(plant, controller, x0s, dt, criteria, certificate, devices, slots, chunk, progress is not None,
                  q1_star)
     _await_ahead(plan.key)
-    fn, args, n_ic, n_dev = plan.fn, plan.args, plan.n_ic, plan.n_dev
-    tag = -1
+    n_ic, n_dev, calls = plan.n_ic, plan.n_dev, plan.calls
+    tags = []
     if progress is not None:
-        done_by_shard = {}
+        done_by_queue = {}
 
-        def sink(shard, done, _total):
-            done_by_shard[shard] = done
-            progress(min(n_ic, sum(done_by_shard.values())), n_ic)
+        def sink(queue, done, _total):
+            done_by_queue[queue] = done
+            progress(min(n_ic, sum(done_by_queue.values())), n_ic)
 
-        tag = next(_progress_tags) % (2**31 - 1)
-        _progress_sinks[tag] = sink
-        args = args[:-1] + (jnp.asarray(tag, jnp.int32),)
+        # one tag per queue, so each reports as its own
+        for k in range(len(calls)):
+            tag = next(_progress_tags) % (2**31 - 1)
+            _progress_sinks[tag] = functools.partial(sink, k)
+            tags.append(tag)
+        calls = tuple((dev, args[:-1] + (jnp.asarray(tag, jnp.int32),)) for (dev, args), tag in zip(calls, tags))
 
     t0 = time.perf_counter()
     try:
-        status, decided = fn(*args)
-        status, decided = np.asarray(_gather(status))[:n_ic], np.asarray(_gather(decided))[:n_ic]
+        outs = run_on_devices(plan.fn, calls)
+        status, decided = (gather([o[i] for o in outs], plan.per_dev, plan.devices) for i in (0, 1))
     finally:
-        _progress_sinks.pop(tag, None)
+        for tag in tags:
+            _progress_sinks.pop(tag, None)
+    real = plan.src >= 0
+    status, decided = _ordered(status, plan.src, real), _ordered(decided, plan.src, real)
     _mark_ran(plan.key)
     elapsed = time.perf_counter() - t0
     if progress is not None:
@@ -526,26 +613,8 @@ def sweep(
     )
 
 
-def _plant_eq(x0s, x_eq_measured):
-    """A plant state at the controller's set point (unmeasured states from x0s[0])."""
-    x = np.array(x0s[0], dtype=float)
-    x[: len(x_eq_measured)] = x_eq_measured
-    return x
-
-
-def _shard(x, n_dev):
-    if n_dev == 1:
-        return jnp.asarray(x)
-    mesh = device_mesh(n_dev)
-    sharding = NamedSharding(mesh, PartitionSpec("ic"))
-    # make_array_from_callback also works across hosts under jax.distributed:
-    # each process fills only the shards it can address.
-    return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
-
-
-def _gather(a):
-    if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-
-        return multihost_utils.process_allgather(a, tiled=True)
-    return a
+def _ordered(a, src, real):
+    """Queue outputs (by queue position) in the order of the initial conditions."""
+    out = np.empty(int(np.sum(real)), dtype=a.dtype)
+    out[src[real]] = a[real]
+    return out
