@@ -9,7 +9,9 @@ the gradients to 1e-12 relative (the same arithmetic, the same order of operatio
 The whole table was checked once against the new code (every robot map and H-infinity map
 included); the suite keeps the paper maps (``tests/test_roa.py``), one robot map per plant
 fidelity and two tuning problems, which cover every Plant, the 4- and 5-state designs and
-both goal kinds.
+both goal kinds. The robot's lag and pneumatic maps are what 0.1.0 computes on one device
+(``roa_one_device`` in the table): its 2-device sweep rounded apart from the one-device
+program, and a map no longer depends on the device count (tests/test_device_independence.py).
 """
 
 from pathlib import Path
