@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -418,6 +419,10 @@ def _build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit status."""
+    # scipy's OpenBLAS, the LAPACK behind jaxlib's CPU kernels, rounds the H-infinity synthesis
+    # differently with its thread count: one thread unless the user sets one, so that results do
+    # not depend on the machine's core count. OpenBLAS reads it when numpy first loads.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     parser = _build_parser()
     try:
         argv = sys.argv[1:] if argv is None else list(argv)

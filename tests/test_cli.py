@@ -1,6 +1,7 @@
 """The `jaxacrobot` command: output, JSON, and one-line errors with status 2."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -46,6 +47,25 @@ def test_bad_arguments_exit_2_with_one_line(argv, needle, capsys):
     lines = captured.err.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], captured.err
     assert captured.out == ""
+
+
+@pytest.mark.parametrize("given,expected", [(None, "1"), ("3", "3")])
+def test_the_command_pins_openblas_to_one_thread_unless_set(given, expected):
+    # the H-infinity synthesis rounds differently with OpenBLAS's thread count (docs/results.md):
+    # the command sets one thread before numpy loads, and keeps a thread count the user set
+    from jaxacrobot.drivers.provenance import BLAS_THREAD_VARIABLES
+
+    env = {k: v for k, v in os.environ.items() if k not in BLAS_THREAD_VARIABLES}
+    if given is not None:
+        env["OPENBLAS_NUM_THREADS"] = given
+    code = ("import contextlib, io, os, sys\n"
+            "from jaxacrobot.cli import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n"
+            "    status = main(['info', '--model', 'spong'])\n"
+            "print(status, 'numpy' in sys.modules, os.environ.get('OPENBLAS_NUM_THREADS'))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["0", "True", expected]
 
 
 def test_python_dash_m_and_help():

@@ -62,7 +62,7 @@ def test_index_lists_every_quoted_count():
 def test_every_committed_result_carries_the_current_fingerprint():
     # computed afresh, in the CLI's configuration on an unconfigured machine (as `make results`
     # ran): without any cache and without the suite's own settings (conftest's XLA_FLAGS and
-    # one BLAS thread, under which the H-infinity synthesis rounds differently)
+    # BLAS thread variables; the command pins OpenBLAS to one thread itself, docs/results.md)
     drop = {"JAXACROBOT_CACHE_DIR", "XLA_FLAGS", *provenance.BLAS_THREAD_VARIABLES}
     env = {k: v for k, v in os.environ.items() if k not in drop}
     out = subprocess.run([sys.executable, "-m", "jaxacrobot", "fingerprint", "--no-cache"], capture_output=True,
