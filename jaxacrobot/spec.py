@@ -39,7 +39,7 @@ from pathlib import Path
 from typing import Any, Literal, Union
 
 __all__ = ["ConfigError", "FieldError", "load", "update", "dump", "to_toml", "read_toml", "load_toml",
-           "get_path", "replace_path", "parse_path", "config_fields"]
+           "get_path", "replace_path", "replace_paths", "parse_path", "config_fields"]
 
 
 class ConfigError(ValueError):
@@ -496,6 +496,42 @@ def replace_path(obj, path: str | tuple, value):
         items[head] = new
         return type(obj)(items)
     return dataclasses.replace(obj, **{head: new})
+
+
+def replace_paths(obj, items):
+    """``obj`` with every ``(path, value)`` of ``items`` (pairs or a dict) replaced, each object
+    on the way rebuilt once.
+
+    :func:`replace_path` one path at a time rebuilds (and so re-validates) every object on the
+    way up after each change; a check that ties several fields together (a cylinder linkage
+    whose stroke must span its working range) can fail in between although the final object is
+    valid. Here the changes are grouped by object, so each constructor sees all of its new
+    fields at once. Items apply in order (a later one wins for the same path).
+    """
+    groups: dict = {}
+    for path, value in (items.items() if isinstance(items, dict) else items):
+        parts = parse_path(path) if isinstance(path, str) else tuple(path)
+        if not parts:  # the whole object
+            obj, groups = value, {}
+            continue
+        groups.setdefault(parts[0], []).append((parts[1:], value))
+    if not groups:
+        return obj
+    new = {}
+    for head, subs in groups.items():
+        cur, pending = get_path(obj, (head,)), []
+        for rest, value in subs:
+            if rest:
+                pending.append((rest, value))
+            else:
+                cur, pending = value, []
+        new[head] = replace_paths(cur, pending) if pending else cur
+    if isinstance(next(iter(new)), int):
+        seq = list(obj)
+        for i, v in new.items():
+            seq[i] = v
+        return type(obj)(seq)
+    return dataclasses.replace(obj, **new)
 
 
 def _fmt(parts) -> str:

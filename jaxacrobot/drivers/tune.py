@@ -24,8 +24,10 @@ and it is removed when the run completes. Config schema (docs/tune.md)::
     path = "controller.R"        # e.g. model.r, controller.Q[0], controller.weights.fh
     scale = "log"                # "log", "linear" or "bounded" (with lo, hi)
     spread = 2.0                 # random search: half-width of the box around the start (theta units)
-    [constraint]                 # torque_limit_Nm (in the plant) and/or gain_norm_max (||K||_2)
-    gain_norm_max = 285.4
+    [constraint]                 # torque_limit_Nm, force_limit (in the plant) and/or gain_norm_max (||K||_2)
+    gain_norm_max = 285.4        # force_limit = "actuator": supply x piston areas through J(q2) (the robot)
+    [validation]                 # candidate checks (default: on when the robot's model is tuned)
+    q2_margin_deg = 0.0          # the working range covers the grids' q2 span + this
     [goal]
     kind = "count"               # or "minimize" with variable = "model.r", coverage, bisect_steps
     [surrogate]                  # dt, horizon_s, chunk, level_deg, velocity_weight_s, speed_limit, score
@@ -37,6 +39,7 @@ and it is removed when the run completes. Config schema (docs/tune.md)::
     [verify]
     grids_deg = [10.0, 5.0]      # full +-span_deg grids of the exact recount
     span_deg = 180.0
+    q2_span_deg = 30.0           # optional: q2 over +-q2_span_deg instead (a cylinder's reach)
     [criteria]                   # as in ROA configs (reference = "set_point")
     [sim]                        # dt of the exact sweeps (default the maps' 0.0005 s), devices
     [[baseline]]                 # any number, measured under the same constraint
@@ -74,11 +77,12 @@ from jaxacrobot.model.plant import PlantSpec, make_plant
 from jaxacrobot.model.presets import PRESETS
 from jaxacrobot.roa.grid import GridSpec, make_grid, offsets_deg
 from jaxacrobot.roa.sweep import Criteria, SimOptions
-from jaxacrobot.spec import ConfigError, FieldError, dump, get_path, load_toml, replace_path, to_toml
+from jaxacrobot.spec import ConfigError, FieldError, dump, get_path, load_toml, replace_paths, to_toml
 from jaxacrobot.tune.objective import Constraint, Goal, HinfSynthesisOptions, Problem, realize
 from jaxacrobot.tune.optimize import OptimizerSpec, optimize, temperature_at, theta_of_row
 from jaxacrobot.tune.search import random_search
 from jaxacrobot.tune.surrogate import SurrogateSpec
+from jaxacrobot.tune.validation import Validation
 from jaxacrobot.tune.tuners import ExactSetting, run_method
 from jaxacrobot.tune.variables import Candidate, Parametrization, Variable
 from jaxacrobot.tune.verify import exact_count, full_grid
@@ -107,23 +111,37 @@ class Baseline:
 
 @dataclasses.dataclass(frozen=True)
 class VerifyOptions:
-    """The exact recount's grids: full ``+-span_deg`` grids at each step of ``grids_deg``."""
+    """The exact recount's grids: full ``+-span_deg`` grids at each step of ``grids_deg``, q2
+    over ``+-q2_span_deg`` instead when given (a cylinder that cannot reach every q2)."""
 
     grids_deg: tuple[float, ...] = (10.0, 5.0)
     span_deg: float = 180.0
+    q2_span_deg: float | None = None
 
     def __post_init__(self):
         if not self.grids_deg:
             raise FieldError("VerifyOptions", "grids_deg", "expected a non-empty list of steps (deg)")
         if not 0 < self.span_deg <= 180.0:
             raise FieldError("VerifyOptions", "span_deg", f"must be in (0, 180], got {self.span_deg!r}")
+        if self.q2_span_deg is not None and not 0 < self.q2_span_deg <= 180.0:
+            raise FieldError("VerifyOptions", "q2_span_deg", f"must be in (0, 180], got {self.q2_span_deg!r}")
         for i, s in enumerate(self.grids_deg):
             try:
                 offsets_deg((-self.span_deg, self.span_deg, s), "step")
+                offsets_deg((-self.q2_span, self.q2_span, s), "step")
             except ValueError as err:
                 raise FieldError("VerifyOptions", f"grids_deg[{i}]", str(err).split(": ", 1)[1]) from None
         if len(set(self.grids_deg)) != len(self.grids_deg):
             raise FieldError("VerifyOptions", "grids_deg", "steps must be distinct")
+
+    @property
+    def q2_span(self) -> float:
+        """The q2 half-span of the grids (deg)."""
+        return self.span_deg if self.q2_span_deg is None else self.q2_span_deg
+
+    def grid(self, step: float) -> GridSpec:
+        """The verification grid at ``step`` (deg)."""
+        return full_grid(step, self.span_deg, self.q2_span_deg)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,6 +160,7 @@ class TuneSpec:
         controller: the start's controller design.
         variable: the tuned fields.
         constraint: the actuator constraint every design is measured under.
+        validation: the candidate checks (:mod:`jaxacrobot.tune.validation`).
         setpoint: the set point (the robot's; upright otherwise).
         plant: the simulated plant (fidelity ``"ideal"`` or ``"lag"``, no model error).
         goal: what to optimize.
@@ -174,6 +193,7 @@ class TuneSpec:
     sim: SimOptions = SimOptions()
     baseline: tuple[Baseline, ...] = ()
     name: str = ""
+    validation: Validation = Validation()
 
     def __post_init__(self):
         robot = self.model.actuator is not None
@@ -196,9 +216,12 @@ class TuneSpec:
             raise FieldError("", "constraint.gain_norm_max", "bounds a state-feedback gain; an H-infinity "
                              "design's gains follow from its weights")
         if (self.constraint.torque_limit_Nm is None and self.constraint.gain_norm_max is None
-                and self.plant.fidelity == "ideal"):
-            raise FieldError("", "constraint", "give torque_limit_Nm and/or gain_norm_max (with unlimited torque, "
-                             "larger gains always enlarge the basin)")
+                and self.constraint.force_limit is None and self.plant.fidelity == "ideal"):
+            raise FieldError("", "constraint", "give torque_limit_Nm, force_limit and/or gain_norm_max (with unlimited "
+                             "torque, larger gains always enlarge the basin)")
+        if self.constraint.force_limit is not None and not robot:
+            raise FieldError("", "constraint.force_limit", "limits a cylinder's force: needs a model with an actuator "
+                             "(the robot)")
         if self.criteria.reference != "set_point":
             raise FieldError("", "criteria.reference", "tuning counts against the set point (\"set_point\")")
         try:
@@ -230,11 +253,10 @@ class TuneSpec:
 
     def baseline_candidate(self, b: Baseline) -> Candidate:
         c = Candidate(model=self.model, controller=b.controller)
-        for path, value in b.set.items():
+        for path in b.set:
             if not path.startswith("model."):
                 raise ValueError(f"{path}: a baseline sets fields of the model (its controller is given whole)")
-            c = replace_path(c, path, float(value))
-        return c
+        return replace_paths(c, [(path, float(value)) for path, value in b.set.items()])
 
     @property
     def simulations(self) -> int:
@@ -257,9 +279,13 @@ def build_problem(spec: TuneSpec, synthesis: HinfSynthesisOptions | None = None)
     grid = make_grid(_set_point(spec, spec.model), spec.grid)
     sur = spec.surrogate
     sur = dataclasses.replace(sur, limit_deg=spec.criteria.limit_deg)
+    # the q2 offsets every counted grid spans: the working range of a validated candidate covers them
+    q2 = spec.verify.q2_span
+    q2_span = (math.radians(min(spec.grid.q2_deg[0], -q2)), math.radians(max(spec.grid.q2_deg[1], q2)))
     return Problem(spec.parametrization(), spec.constraint, spec.goal, grid.x0, sur, q1=spec.q1,
                    fidelity=spec.plant.fidelity, synthesis=synthesis or spec.synthesis,
-                   penalty=spec.optimizer.penalty, devices=spec.sim.devices)
+                   penalty=spec.optimizer.penalty, devices=spec.sim.devices, validation=spec.validation,
+                   q2_span=q2_span)
 
 
 # --------------------------------------------------------------------------- designs
@@ -311,9 +337,7 @@ class _Designs:
     def of_theta(self, theta) -> dict:
         par = self.problem.parametrization
         values = [float(v) for v in par.values(theta)]
-        c = par.candidate
-        for v, value in zip(par.variables, values):
-            c = replace_path(c, v.path, value)
+        c = replace_paths(par.candidate, list(zip(par.names, values)))
         d = self.of_candidate(c)
         d["values"] = dict(zip(par.names, values))
         return d
@@ -407,9 +431,10 @@ def _grid_name(step: float) -> str:
     return f"{step:g}deg"
 
 
-def maps_total(step: float, span: float = 180.0) -> int:
+def maps_total(step: float, span: float = 180.0, q2_span: float | None = None) -> int:
     n = int(round(2.0 * span / step)) + 1
-    return n * n
+    n2 = n if q2_span is None else int(round(2.0 * q2_span / step)) + 1
+    return n * n2
 
 
 def _bisect(spec: TuneSpec, problem: Problem, designs: _Designs, cache: _Cache, tuned: dict, bar) -> dict:
@@ -425,9 +450,8 @@ def _bisect(spec: TuneSpec, problem: Problem, designs: _Designs, cache: _Cache, 
     trials = []
 
     def design_at(v: float) -> dict:
-        c = par.candidate
-        for w in par.variables:
-            c = replace_path(c, w.path, float(v) if w.path == goal.variable else tuned["values"][w.path])
+        c = replace_paths(par.candidate, [(w.path, float(v) if w.path == goal.variable else tuned["values"][w.path])
+                                          for w in par.variables])
         d = designs.of_candidate(c)
         d["values"] = {**tuned["values"], goal.variable: float(v)}
         return d
@@ -559,7 +583,7 @@ def run_tune(spec: TuneSpec, out_dir, *, resume: bool = True, progress: bool | N
     for step in spec.verify.grids_deg:
         gname = _grid_name(step)
         for name, e in entries.items():
-            c = _count(cache, spec, f"{name}@{gname}", concrete[name], full_grid(step, spec.verify.span_deg))
+            c = _count(cache, spec, f"{name}@{gname}", concrete[name], spec.verify.grid(step))
             e.setdefault("count", {})[gname] = c["count"]
             e.setdefault("certified_early", {})[gname] = c["certified_early"]
             e.setdefault("sweep_s", {})[gname] = c["sweep_s"]
@@ -579,7 +603,7 @@ def run_tune(spec: TuneSpec, out_dir, *, resume: bool = True, progress: bool | N
             e = _entry(spec, d, {})
             for step in spec.verify.grids_deg:
                 gname = _grid_name(step)
-                c = _count(cache, spec, f"bisected@{gname}", d, full_grid(step, spec.verify.span_deg))
+                c = _count(cache, spec, f"bisected@{gname}", d, spec.verify.grid(step))
                 e.setdefault("count", {})[gname] = c["count"]
                 e.setdefault("certified_early", {})[gname] = c["certified_early"]
                 e.setdefault("sweep_s", {})[gname] = c["sweep_s"]
@@ -634,10 +658,10 @@ def _result_doc(spec: TuneSpec, entries, rows, rs_doc, bisection, timing) -> dic
     reported = "bisected" if "bisected" in entries else "tuned"
     top = entries[reported]
     grids = [_grid_name(s) for s in spec.verify.grids_deg]
-    span = spec.verify.span_deg
+    span, q2_span = spec.verify.span_deg, spec.verify.q2_span
     baselines = {k.split(":", 1)[1]: v for k, v in entries.items() if k.startswith("baseline:")}
     rs = entries.get("random_search")
-    totals = {g: maps_total(st, span) for g, st in zip(grids, spec.verify.grids_deg)}
+    totals = {g: maps_total(st, span, q2_span) for g, st in zip(grids, spec.verify.grids_deg)}
     return {
         "format": RESULT_FORMAT,
         "version": RESULT_VERSION,
@@ -653,7 +677,7 @@ def _result_doc(spec: TuneSpec, entries, rows, rs_doc, bisection, timing) -> dic
         "constraint": dump(spec.constraint),
         "plant": dump(spec.plant),
         "grid": {"training": dump(spec.grid),
-                 "verify": {_grid_name(s): {"q1_deg": [-span, span, s], "q2_deg": [-span, span, s]}
+                 "verify": {_grid_name(s): {"q1_deg": [-span, span, s], "q2_deg": [-q2_span, q2_span, s]}
                             for s in spec.verify.grids_deg},
                  "offsets_from": "the set point" if spec.q1 is not None else "upright",
                  **({"set_point_deg": spec.setpoint.q1_deg} if spec.q1 is not None else {})},
@@ -666,7 +690,8 @@ def _result_doc(spec: TuneSpec, entries, rows, rs_doc, bisection, timing) -> dic
                       "hard_count": "#(margin > 0)", "integrator": "rk4",
                       "plant": (("torque-lag, " if spec.plant.fidelity == "lag" else "")
                                 + ("smooth saturation" if spec.constraint.torque_limit_Nm is not None
-                                   else "no torque limit"))},
+                                   else "no torque limit")
+                                + (", smooth force limit" if spec.constraint.force_limit is not None else ""))},
         "optimizer": {**dump(spec.optimizer), "method": "adam"},
         "count_before": entries["start"]["count"],
         "count_after": top["count"],
@@ -756,9 +781,9 @@ def run_method_tune(spec: TuneSpec, method: str, budget_s: float, seed: int) -> 
         cache = _Cache(None)
         for step in spec.verify.grids_deg:
             gname = _grid_name(step)
-            counts[gname] = _count(cache, spec, gname, d, full_grid(step, spec.verify.span_deg))["count"]
+            counts[gname] = _count(cache, spec, gname, d, spec.verify.grid(step))["count"]
         entry["count"] = counts
-    span = spec.verify.span_deg
+    span, q2_span = spec.verify.span_deg, spec.verify.q2_span
     doc = {
         "format": RESULT_FORMAT,
         "version": RESULT_VERSION,
@@ -774,7 +799,7 @@ def run_method_tune(spec: TuneSpec, method: str, budget_s: float, seed: int) -> 
         "gain_norm": None if entry is None else entry["gain_norm"],
         "feasible": None if entry is None else entry["feasible"],
         "count": counts,
-        "total": {_grid_name(st): maps_total(st, span) for st in spec.verify.grids_deg},
+        "total": {_grid_name(st): maps_total(st, span, q2_span) for st in spec.verify.grids_deg},
         "constraint": dump(spec.constraint),
         "goal": dump(spec.goal),
         "criteria": {**dump(spec.criteria), "dt": spec.sim.dt, "integrator": "rk4"},

@@ -20,6 +20,7 @@ from jaxacrobot.model.mechanics import positions as positions
 from jaxacrobot.model.mechanics import potential_energy as potential_energy
 from jaxacrobot.model.params import AcrobotParams as AcrobotParams
 from jaxacrobot.model.plant import FIDELITIES as FIDELITIES
+from jaxacrobot.model.plant import ForceLimited as ForceLimited
 from jaxacrobot.model.plant import Plant as Plant
 from jaxacrobot.model.plant import PlantSpec as PlantSpec
 from jaxacrobot.model.plant import PneumaticPlant as PneumaticPlant
@@ -42,10 +43,12 @@ from jaxacrobot.model.pneumatic import PneumaticActuator as PneumaticActuator
 from jaxacrobot.model.pneumatic import cylinder_length as cylinder_length
 from jaxacrobot.model.pneumatic import force_bandwidth as force_bandwidth
 from jaxacrobot.model.pneumatic import force_law as force_law
+from jaxacrobot.model.pneumatic import force_limits as force_limits
 from jaxacrobot.model.pneumatic import moment_arm as moment_arm
 from jaxacrobot.model.pneumatic import moment_arm_slope as moment_arm_slope
 from jaxacrobot.model.pneumatic import piston_position as piston_position
 from jaxacrobot.model.pneumatic import torque_lag_rate as torque_lag_rate
+from jaxacrobot.model.pneumatic import torque_limits as torque_limits
 from jaxacrobot.model.presets import PRESETS as PRESETS
 from jaxacrobot.model.presets import ROBOT_KP_5STATE as ROBOT_KP_5STATE
 from jaxacrobot.model.presets import ROBOT_KP_FAST as ROBOT_KP_FAST

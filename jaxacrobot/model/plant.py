@@ -24,7 +24,9 @@ The fidelities (docs/conventions.md):
 * :class:`RobotPlant`: the 6-state robot as the runtime drives it, by valve command (or by an
   ideal torque with the pressures held, the runtime's torque mode): the emulator's plant;
 * :class:`Saturated`: any plant behind a torque limit, a hard clip (the exact sweep) or a
-  smooth saturation (the differentiable surrogate).
+  smooth saturation (the differentiable surrogate);
+* :class:`ForceLimited`: a plant with the pneumatic actuator behind the cylinder's force limit,
+  the state-dependent torque limit ``J(q2) [F_min, F_max]`` (hard or smooth, as ``Saturated``).
 
 :class:`PlantSpec` is the config's ``[plant]`` table: the fidelity and a model error of the
 simulated plant against the design model. :func:`as_diffrax` adapts a closed-loop field to
@@ -34,6 +36,7 @@ diffrax's ``f(t, y, args)``.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Callable, ClassVar, Literal
 
 import jax
@@ -56,6 +59,7 @@ __all__ = [
     "PneumaticPlant",
     "RobotPlant",
     "Saturated",
+    "ForceLimited",
     "PlantSpec",
     "make_plant",
     "soft_saturate",
@@ -429,6 +433,94 @@ class Saturated(Plant):
 
     def joint_torque(self, x: Array, u) -> Array:
         return self.plant.joint_torque(x, self.saturate(u))
+
+
+# a vanishing moment arm leaves no torque at all; the smooth saturation divides by the limit
+_SOFT_LIMIT_FLOOR = 1e-9  # N m
+
+
+@pytree(static=("smooth",))
+@dataclasses.dataclass(frozen=True)
+class ForceLimited(Plant):
+    """A plant with a pneumatic actuator behind the cylinder's force limit.
+
+    The input (the joint-torque command; ``u = J F_d`` on the torque-lag plant) is held to the
+    torques the piston can produce at the present ``q2``, ``J(q2) [F_min, F_max]``
+    (:func:`~jaxacrobot.model.pneumatic.torque_limits`): a state-dependent, asymmetric torque
+    limit. ``[F_min, F_max]`` is the supply's reach on the piston areas
+    (:func:`~jaxacrobot.model.pneumatic.force_limits`: gauge supply pressure on the bore
+    pushing, on the annulus pulling), or ``[-force, force]`` for a given bound. Both follow
+    the model's actuator, so a tuned piston area, supply pressure or linkage moves the limit.
+
+    On the torque-lag plant the piston force ``F = tau2 / J`` follows ``F_d = u / J`` as a
+    first-order lag, so a command inside the interval keeps ``F`` inside ``[F_min, F_max]``
+    from any start inside it: the joint torque never exceeds what the supply can give.
+
+    Attributes:
+        plant: a plant whose model has an actuator.
+        force: None for the actuator's supply limit, or a symmetric bound (N), > 0.
+        smooth: False: a hard clip (the exact sweep); True: :func:`soft_saturate` towards the
+            limit on the command's side (the differentiable surrogate).
+        sharpness: even exponent of the smooth saturation (dimensionless, >= 2).
+    """
+
+    plant: Plant
+    force: float | None = None
+    smooth: bool = False
+    sharpness: float = 8.0
+
+    def __post_init__(self):
+        if not isinstance(self.plant, Plant):
+            raise FieldError("ForceLimited", "plant", f"expected a Plant, got {type(self.plant).__name__}")
+        _actuator(self.plant.model, "ForceLimited")
+        if is_traced(self.force, self.sharpness):
+            return
+        if self.force is not None and not (float(self.force) > 0 and math.isfinite(float(self.force))):
+            raise FieldError("ForceLimited", "force", f"must be a finite number > 0 (N) or None, got {self.force!r}")
+        s = float(self.sharpness)
+        if not (s >= 2 and s.is_integer() and int(s) % 2 == 0):
+            raise FieldError("ForceLimited", "sharpness", f"must be an even integer >= 2, got {self.sharpness!r}")
+
+    @property
+    def n_states(self) -> int:
+        return self.plant.n_states
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return self.plant.state_names
+
+    @property
+    def fidelity(self) -> str:
+        return self.plant.fidelity
+
+    @property
+    def model(self) -> AcrobotParams:
+        return self.plant.model
+
+    def limits(self, q2) -> tuple[Array, Array]:
+        """``(tau_min, tau_max)`` (N m) at joint angle ``q2`` (any shape)."""
+        return pn.torque_limits(self.model.actuator, q2, self.force)
+
+    def saturate(self, x: Array, u) -> Array:
+        """The input that reaches the plant in state ``x`` ((n,) or (n, *batch))."""
+        lo, hi = self.limits(x[1])
+        u = _scalar_input(x, u)
+        if self.smooth:
+            side = jnp.maximum(jnp.where(u >= 0, hi, -lo), _SOFT_LIMIT_FLOOR)
+            return soft_saturate(u, side, self.sharpness)
+        return jnp.clip(u, lo, hi)
+
+    def vector_field(self, x: Array, u) -> Array:
+        return self.plant.vector_field(x, self.saturate(x, u))
+
+    def lift(self, x4: ArrayLike, tau: Scalar = 0.0) -> Array:
+        return self.plant.lift(x4, tau)
+
+    def input_at(self, tau: Scalar) -> Array:
+        return self.plant.input_at(tau)
+
+    def joint_torque(self, x: Array, u) -> Array:
+        return self.plant.joint_torque(x, self.saturate(x, u))
 
 
 _CLASSES = {"ideal": TorquePlant, "lag": TorqueLagPlant, "pneumatic": PneumaticPlant}

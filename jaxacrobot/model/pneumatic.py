@@ -52,6 +52,8 @@ __all__ = [
     "chamber_volumes",
     "chamber_volume_rates",
     "piston_force",
+    "force_limits",
+    "torque_limits",
     "valve_mass_flows",
     "chamber_pressure_rates",
     "loop_gain",
@@ -364,6 +366,42 @@ def piston_force(act: PneumaticActuator, P1: Scalar, P2: Scalar) -> Array:
     """Net force of the air on the piston ``F = P1 A1 - P2 A2 - P0 A0`` (N, absolute Pa in)."""
     ch = act.chambers
     return P1 * ch.A1 - P2 * ch.A2 - ch.P0 * ch.A0
+
+
+def force_limits(act: PneumaticActuator) -> tuple[Array, Array]:
+    """The piston force the supply can produce, ``(F_min, F_max)`` (N): ``F_min < 0 < F_max``.
+
+    The valve connects each chamber to the supply ``Ps`` or to the exhaust ``P0`` (absolute
+    pressures; :func:`valve_mass_flows` never drives a chamber past either), so ``P1, P2`` lie
+    in ``[P0, Ps]`` and :func:`piston_force` ``F = P1 A1 - P2 A2 - P0 A0`` is largest with side 1
+    at the supply and side 2 exhausted, and smallest the other way round:
+
+    * ``F_max = Ps A1 - P0 (A2 + A0)``: pushing, ``(Ps - P0) A1`` for a single-rod cylinder
+      (``A1 = A2 + A0``): the *gauge* supply pressure on the full bore;
+    * ``F_min = P0 (A1 - A0) - Ps A2``: pulling, ``-(Ps - P0) A2``: the gauge supply pressure
+      on the rod-side annulus.
+
+    For ``robot()`` (27 mm bore, 10 mm rod, 6 bar absolute supply) that is +285.5 N and
+    -246.4 N. Piston motion with a shut valve can compress a chamber past ``Ps`` (the
+    pneumatic plant models it); a force-controlled cylinder cannot *command* more.
+    """
+    ch = act.chambers
+    f_max = ch.Ps * ch.A1 - ch.P0 * (ch.A2 + ch.A0)
+    f_min = ch.P0 * (ch.A1 - ch.A0) - ch.Ps * ch.A2
+    return f_min, f_max
+
+
+def torque_limits(act: PneumaticActuator, q2: Scalar, force: Scalar | None = None) -> tuple[Array, Array]:
+    """The joint torques the cylinder can produce at ``q2``, ``(tau_min, tau_max)`` (N m).
+
+    ``tau2 = J(q2) F`` with ``F`` in :func:`force_limits` (or in ``[-force, force]`` when
+    ``force`` (N) is given): the interval ``J [F_min, F_max]``, ordered whatever the sign of
+    the moment arm. It contains 0 and shrinks to it where ``J`` vanishes.
+    """
+    f_min, f_max = force_limits(act) if force is None else (-force, force)
+    J = moment_arm(act, q2)
+    a, b = J * f_min, J * f_max
+    return jnp.minimum(a, b), jnp.maximum(a, b)
 
 
 def _port(act: PneumaticActuator, dp: Scalar) -> Array:

@@ -12,6 +12,7 @@ from jaxacrobot.tune.objective import Problem as Problem
 from jaxacrobot.tune.objective import Realized as Realized
 from jaxacrobot.tune.objective import evaluate as evaluate
 from jaxacrobot.tune.objective import realize as realize
+from jaxacrobot.tune.objective import validity as validity
 from jaxacrobot.tune.optimize import OptimizeResult as OptimizeResult
 from jaxacrobot.tune.optimize import OptimizerSpec as OptimizerSpec
 from jaxacrobot.tune.optimize import evaluate_fn as evaluate_fn
@@ -21,6 +22,7 @@ from jaxacrobot.tune.search import random_search as random_search
 from jaxacrobot.tune.surrogate import Margins as Margins
 from jaxacrobot.tune.surrogate import SurrogateSpec as SurrogateSpec
 from jaxacrobot.tune.surrogate import margins as margins
+from jaxacrobot.tune.validation import Validation as Validation
 from jaxacrobot.tune.variables import Candidate as Candidate
 from jaxacrobot.tune.variables import Parametrization as Parametrization
 from jaxacrobot.tune.variables import Variable as Variable

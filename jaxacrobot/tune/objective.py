@@ -15,9 +15,15 @@ of Powell-Hestenes-Rockafellar for inequalities,
   similar magnitude");
 * ``coverage`` (``minimize`` only): ``coverage - soft fraction``.
 
+* the candidate checks of :mod:`jaxacrobot.tune.validation` (co-design of the robot: working
+  range, balance point, holding force, physical fields), one ``g`` per check; a candidate that
+  fails one is infeasible (``ok`` False).
+
 A torque limit is not a constraint on ``theta`` but part of the plant
 (:class:`~jaxacrobot.model.plant.Saturated`): the surrogate simulates a smooth saturation,
-the exact verification a hard clip. So is the actuator's dynamics: ``fidelity = "lag"``
+the exact verification a hard clip. So is the cylinder's force limit
+(:class:`~jaxacrobot.model.plant.ForceLimited`, ``force_limit``): a torque limit
+``J(q2) [F_min, F_max]`` that moves with the state and with the candidate's actuator. So is the actuator's dynamics: ``fidelity = "lag"``
 simulates the robot's 5-state torque-lag plant (the force loop as a first-order lag), which is
 what limits an H-infinity design of the cutoffs (a design that ignores the lag destabilizes
 the loop).
@@ -38,14 +44,16 @@ from jaxacrobot.control.designs import LQR, Gains, Hinf
 from jaxacrobot.control.hinf import hinfsyn
 from jaxacrobot.control.uncertain import generalized_plant, uncertain_linearization
 from jaxacrobot.model.equilibria import equilibrium
-from jaxacrobot.model.plant import Saturated, make_plant
+from jaxacrobot.model.plant import ForceLimited, Saturated, make_plant
 from jaxacrobot.roa.sweep import device_mesh
 from jaxacrobot.spec import FieldError
 from jaxacrobot.tune.surrogate import Margins, SurrogateSpec, hard_fraction, margins
+from jaxacrobot.tune.validation import Validation, check_names, field_bounds
+from jaxacrobot.tune.validation import checks as _checks_of
 from jaxacrobot.tune.variables import Parametrization
 
 __all__ = ["Constraint", "Goal", "HinfSynthesisOptions", "Problem", "Evaluation", "Realized", "realize",
-           "evaluate", "constraint_names", "al_update", "sharded_margins"]
+           "evaluate", "constraint_names", "al_update", "sharded_margins", "validity", "grid_shift"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,11 +64,16 @@ class Constraint:
         torque_limit_Nm: joint-2 torque limit in the simulated plant (N m), or None.
         gain_norm_max: bound on the state-feedback gain's 2-norm (N m per state unit), or None.
         sharpness: even exponent of the surrogate's smooth saturation (dimensionless).
+        force_limit: the cylinder's force limit in the simulated plant
+            (:class:`~jaxacrobot.model.plant.ForceLimited`): ``"actuator"`` for what the supply
+            gives on the piston areas (each candidate's own), a number for ``|F| <=`` it (N), or
+            None. A state-dependent torque limit ``J(q2) [F_min, F_max]``; needs an actuator.
     """
 
     torque_limit_Nm: float | None = None
     gain_norm_max: float | None = None
     sharpness: float = 8.0
+    force_limit: float | str | None = None
 
     def __post_init__(self):
         for name in ("torque_limit_Nm", "gain_norm_max"):
@@ -69,6 +82,16 @@ class Constraint:
                 raise FieldError("Constraint", name, f"must be a finite number > 0, got {v!r}")
         if not (self.sharpness >= 2 and float(self.sharpness).is_integer() and int(self.sharpness) % 2 == 0):
             raise FieldError("Constraint", "sharpness", f"must be an even integer >= 2, got {self.sharpness!r}")
+        f = self.force_limit
+        if isinstance(f, str) and f != "actuator":
+            raise FieldError("Constraint", "force_limit", f"expected \"actuator\" or a force (N), got {f!r}")
+        if f is not None and not isinstance(f, str) and not (math.isfinite(f) and f > 0):
+            raise FieldError("Constraint", "force_limit", f"must be a finite force > 0 (N) or \"actuator\", got {f!r}")
+
+    @property
+    def force(self) -> float | None:
+        """The force bound of :class:`~jaxacrobot.model.plant.ForceLimited` (N); None: the actuator's."""
+        return None if self.force_limit in (None, "actuator") else float(self.force_limit)
 
     @property
     def limit(self) -> float:
@@ -76,7 +99,10 @@ class Constraint:
         return math.inf if self.torque_limit_Nm is None else float(self.torque_limit_Nm)
 
     def plant(self, plant, smooth: bool) -> Saturated:
-        """``plant`` behind this constraint's torque limit: smooth (surrogate) or hard (exact)."""
+        """``plant`` behind this constraint's torque limit (and force limit): smooth (surrogate)
+        or hard (exact)."""
+        if self.force_limit is not None:
+            plant = ForceLimited(plant, self.force, smooth, float(self.sharpness))
         return Saturated(plant, self.limit, smooth, float(self.sharpness))
 
 
@@ -157,6 +183,10 @@ class Problem:
         synthesis: how H-infinity designs are synthesized.
         penalty: ``mu`` of the augmented Lagrangian.
         devices: host devices to shard the initial conditions over (0 = all).
+        validation: the candidate checks (:mod:`jaxacrobot.tune.validation`).
+        q2_span: ``(lo, hi)`` q2 offsets (rad) from each candidate's set point that its
+            cylinder's working range must cover; None: the training grid's (``x0s``). The
+            validation's margin widens it.
     """
 
     parametrization: Parametrization
@@ -169,6 +199,8 @@ class Problem:
     synthesis: HinfSynthesisOptions = HinfSynthesisOptions()
     penalty: float = 20.0
     devices: int = 0
+    validation: Validation = Validation()
+    q2_span: tuple[float, float] | None = None
 
     def __post_init__(self):
         if self.goal.kind == "minimize":
@@ -192,6 +224,40 @@ class Problem:
                 unc = uncertain_linearization(self.parametrization.candidate.model, lo, hi, design.points)
             unc = jax.tree_util.tree_map(np.asarray, unc)
         object.__setattr__(self, "_uncertainty", unc)
+        self._init_validation()
+
+    def _init_validation(self) -> None:
+        start = self.parametrization.candidate
+        p = start.model
+        tuned = self.parametrization.names
+        names = check_names(self.validation, p, tuned, self.q1, self.constraint.force_limit is not None)
+        object.__setattr__(self, "_checks", names)
+        object.__setattr__(self, "_bounds", field_bounds(start, tuned))
+        moving = self.q1 is not None and any(n.startswith("model.") for n in tuned)
+        x_start = None
+        if moving or names:
+            with jax.ensure_compile_time_eval():
+                x_start = np.asarray(make_plant(p, self.fidelity).set_point(self.q1)[0], dtype=np.float64)
+        # the training grid follows each candidate's set point (as the exact counts' grids do)
+        object.__setattr__(self, "_set_point", x_start if moving else None)
+        span = self.q2_span if names else None  # only the working-range check reads it
+        if span is None and names:
+            d = self.x0s[:, 1] - (x_start[1] if x_start is not None else 0.0)
+            span = (float(np.min(d)), float(np.max(d)))
+        if span is not None:
+            m = math.radians(self.validation.q2_margin_deg)
+            span = (float(span[0]) - m, float(span[1]) + m)
+        object.__setattr__(self, "_q2_cover", span)
+
+    @property
+    def checks(self) -> tuple[str, ...]:
+        """The candidate checks that apply (:func:`jaxacrobot.tune.validation.check_names`)."""
+        return self._checks
+
+    @property
+    def q2_cover(self) -> tuple[float, float] | None:
+        """The q2 offsets (rad) from the set point the working range must cover (margin included)."""
+        return self._q2_cover
 
     @property
     def hinf(self) -> bool:
@@ -207,7 +273,7 @@ class Problem:
     def _key(self):
         goal = (self.goal.kind, self.goal.variable, self.goal.coverage)  # bisect_steps is the driver's
         return (self.parametrization, self.constraint, goal, self.x0s.shape, self.x0s.tobytes(), self.spec,
-                self.q1, self.fidelity, self.synthesis, self.penalty, self.devices)
+                self.q1, self.fidelity, self.synthesis, self.penalty, self.devices, self._checks, self._q2_cover)
 
     # compared by value, so that jitted objectives are cached across identical problems
     def __eq__(self, other):
@@ -223,8 +289,9 @@ class Realized(NamedTuple):
     Attributes:
         plant: the simulated plant (without the torque limit).
         controller: the controller.
-        ok: () bool, the synthesis succeeded.
-        info: what the synthesis reports (``gamma``, ``gamma_opt`` of an H-infinity design).
+        ok: () bool, the synthesis succeeded and the candidate passed its checks.
+        info: what the synthesis reports (``gamma``, ``gamma_opt`` of an H-infinity design);
+            ``validity``: the checks' ``g`` (:attr:`Problem.checks` order) when any apply.
     """
 
     plant: object
@@ -238,7 +305,32 @@ def realize(problem: Problem, candidate) -> Realized:
 
     A failed H-infinity synthesis (``ok`` False, NaN-filled under ``jit``) gives the zero
     controller (``u = u_eq``), so nothing non-finite reaches the simulation or its tangents.
+    Where the problem validates candidates (:attr:`Problem.checks`), ``ok`` also requires
+    every check's ``g <= 0`` (False on NaN), and ``info["validity"]`` holds the ``g``.
     """
+    r = _realize_design(problem, candidate)
+    if not problem.checks:
+        return r
+    g = validity(problem, candidate)
+    return Realized(r.plant, r.controller, jnp.logical_and(r.ok, jnp.all(g <= 0.0)), {**r.info, "validity": g})
+
+
+def validity(problem: Problem, candidate) -> Array:
+    """``g`` (len(problem.checks),) of the candidate's checks (:func:`jaxacrobot.tune.validation.checks`)."""
+    return _checks_of(problem.checks, candidate, problem.q1, problem.q2_cover, problem.constraint.force,
+                      problem._bounds)
+
+
+def grid_shift(problem: Problem, plant) -> Array | None:
+    """How far the candidate's set point (as a state of ``plant``) moved from the start's, or
+    None when it cannot move (no model field tuned, or upright): the surrogate's training grid
+    is the start's grid moved by it, as each exact count's grid is centred on its own set point."""
+    if problem._set_point is None:
+        return None
+    return plant.set_point(problem.q1)[0] - jnp.asarray(problem._set_point)
+
+
+def _realize_design(problem: Problem, candidate) -> Realized:
     p, design = candidate.model, candidate.controller
     plant = make_plant(p, problem.fidelity)
     if isinstance(design, LQR):
@@ -273,6 +365,7 @@ def constraint_names(problem: Problem) -> tuple[str, ...]:
         names.append("gain")
     if problem.goal.kind == "minimize":
         names.append("coverage")
+    names += list(problem.checks)
     return tuple(names)
 
 
@@ -302,14 +395,17 @@ class Evaluation(NamedTuple):
     ok: Array
 
 
-def sharded_margins(problem: Problem, plant, controller, temperature) -> Margins:
+def sharded_margins(problem: Problem, plant, controller, temperature, shift=None) -> Margins:
     """:func:`~jaxacrobot.tune.surrogate.margins` of the training grid, sharded over devices.
 
     The initial-condition axis is split over a :class:`jax.sharding.Mesh` with
     ``shard_map`` (padding repeats the first initial condition and is dropped); the
-    design is replicated. Works under ``jit``, ``jvp`` and ``grad``.
+    design is replicated. Works under ``jit``, ``jvp`` and ``grad``. ``shift`` (n,), when
+    given, moves every initial condition (:func:`grid_shift`).
     """
     x0s = jnp.asarray(problem.x0s)
+    if shift is not None:
+        x0s = x0s + shift[None, :]
     n = x0s.shape[0]
     n_dev = min(problem.devices or len(jax.devices()), len(jax.devices()), n, problem.max_devices)
     run = lambda pl, c, t, x: margins(pl, c, x, problem.spec, t)
@@ -341,9 +437,10 @@ def evaluate(problem: Problem, theta, temperature: Array, multipliers: Array) ->
         ``(loss, Evaluation)``.
     """
     par = problem.parametrization
-    r = realize(problem, par.candidate_at(theta))
+    candidate = par.candidate_at(theta)
+    r = realize(problem, candidate)
     plant = problem.constraint.plant(r.plant, smooth=True)
-    m = sharded_margins(problem, plant, r.controller, temperature)
+    m = sharded_margins(problem, plant, r.controller, temperature, grid_shift(problem, r.plant))
     soft = jnp.mean(m.dwell)
     K = jnp.ravel(r.controller.direct_gain())
     gain_norm = jnp.sqrt(jnp.sum(K * K))
@@ -358,6 +455,8 @@ def evaluate(problem: Problem, theta, temperature: Array, multipliers: Array) ->
         gs.append(problem.goal.coverage - soft)
     else:
         objective = -soft
+    if problem.checks:
+        gs += list(r.info["validity"])
     g = jnp.stack(gs) if gs else jnp.zeros((0,))
     loss = objective + jnp.sum(_psi(g, multipliers, problem.penalty))
     ev = Evaluation(loss, objective, soft, hard_fraction(m.margin), jnp.mean(m.diverged.astype(jnp.float64)),

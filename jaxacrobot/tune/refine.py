@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxacrobot.tune.objective import Problem, realize, sharded_margins
+from jaxacrobot.tune.objective import Problem, grid_shift, realize, sharded_margins
 
 __all__ = ["MarginJacobian", "margin_jacobian_fn", "normalized_ascent"]
 
@@ -67,7 +67,7 @@ def margin_jacobian_fn(problem: Problem) -> Callable:
         theta = tuple(th[i] for i in range(len(par.variables)))
         r = realize(problem, par.candidate_at(theta))
         plant = problem.constraint.plant(r.plant, smooth=True)
-        m = sharded_margins(problem, plant, r.controller, T)
+        m = sharded_margins(problem, plant, r.controller, T, grid_shift(problem, r.plant))
         K = jnp.ravel(r.controller.direct_gain())
         gain = jnp.sqrt(jnp.sum(K * K))
         return (m.margin, gain), (m.margin, gain, m.diverged, r.ok)

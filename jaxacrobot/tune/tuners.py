@@ -43,8 +43,9 @@ candidates).
 The exact score a method maximizes: the count of the training grid (``goal.kind = "count"``);
 for ``goal.kind = "minimize"`` ``1 + (hi - v) / (hi - lo)`` for a design that covers the
 coverage (the smaller the variable the better) and ``count / needed`` for one that does not.
-An infeasible candidate scores ``-(1 + excess)`` (the gain bound's relative excess, 9 for a
-failed synthesis), below every feasible one.
+An infeasible candidate scores ``-(1 + excess)`` (the gain bound's relative excess, the largest
+violation of a failed candidate check (:mod:`jaxacrobot.tune.validation`, at most 8), 9 for a
+failed synthesis or a candidate without a set point), below every feasible one.
 """
 
 from __future__ import annotations
@@ -214,6 +215,9 @@ def exact_scores(problem: Problem, res: ExactCounts) -> np.ndarray:
     """(D,) the exact score of each candidate (larger is better; see the module docstring)."""
     gmax = problem.constraint.gain_norm_max
     excess = np.where(res.ok, 0.0 if gmax is None else np.maximum(0.0, res.gain_norm / gmax - 1.0), 8.0)
+    if res.violation is not None:  # a failed candidate check: its largest violation (capped)
+        v = np.asarray(res.violation, dtype=float)
+        excess = np.where(~res.ok & np.isfinite(v) & (v > 0), np.minimum(v, 8.0), excess)
     excess = np.where(np.isfinite(excess), excess, 8.0)
     infeasible = -(1.0 + excess)
     if problem.goal.kind == "minimize":

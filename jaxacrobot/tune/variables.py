@@ -11,8 +11,9 @@ field to an unconstrained scalar ``theta``:
 
 :class:`Parametrization` holds the starting candidate and the variables; ``theta`` is a tuple
 of () arrays in the variables' order (the order the random search draws in), and
-``candidate_at(theta)`` rebuilds the candidate with :func:`jaxacrobot.spec.replace_path` --
-one name from the config to the gradient, no re-packing on the way.
+``candidate_at(theta)`` rebuilds the candidate with :func:`jaxacrobot.spec.replace_paths` (every
+object on the way rebuilt once, with all of its new fields) -- one name from the config to the
+gradient, no re-packing on the way.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from jaxacrobot._types import Array
 from jaxacrobot.control.designs import Design
 from jaxacrobot.model.params import AcrobotParams
 from jaxacrobot.model.presets import PRESETS
-from jaxacrobot.spec import FieldError, get_path, parse_path, replace_path
+from jaxacrobot.spec import FieldError, get_path, parse_path, replace_paths
 
 __all__ = ["Variable", "Candidate", "Parametrization", "bounded", "unbounded"]
 
@@ -182,10 +183,7 @@ class Parametrization:
 
     def candidate_at(self, theta) -> Candidate:
         """The candidate with every variable's field set from ``theta`` (traceable)."""
-        c = self.candidate
-        for v, value in zip(self.variables, self.values(theta)):
-            c = replace_path(c, v.path, value)
-        return c
+        return replace_paths(self.candidate, [(v.path, value) for v, value in zip(self.variables, self.values(theta))])
 
     def index(self, path: str) -> int:
         """The position of ``path`` in ``theta``."""

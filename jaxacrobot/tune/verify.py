@@ -10,7 +10,8 @@ clip (:class:`~jaxacrobot.model.plant.Saturated`).
 one sharded program (:func:`jaxacrobot.roa.population.sweep_designs`): realized under ``jit``
 (``vmap`` over the batch; one compiled synthesis at a time for H-infinity designs), each with
 its own grid around its own set point and its own certificate. A candidate whose synthesis
-fails or that violates the gain bound is flagged infeasible and not simulated.
+fails, that violates the gain bound or that fails the problem's candidate checks
+(:mod:`jaxacrobot.tune.validation`) is flagged infeasible and not simulated.
 """
 
 from __future__ import annotations
@@ -34,10 +35,12 @@ from jaxacrobot.tune.objective import Problem, realize
 __all__ = ["exact_count", "full_grid", "ExactCounts", "exact_counts", "realize_batch"]
 
 
-def full_grid(step_deg: float, span_deg: float = 180.0) -> GridSpec:
-    """The zero-velocity grid over +-``span_deg`` (default 180) in both joints at ``step_deg``."""
+def full_grid(step_deg: float, span_deg: float = 180.0, q2_span_deg: float | None = None) -> GridSpec:
+    """The zero-velocity grid over +-``span_deg`` (default 180) in both joints at ``step_deg``
+    (q2 over +-``q2_span_deg`` instead when given)."""
     s = float(span_deg)
-    return GridSpec((-s, s, float(step_deg)), (-s, s, float(step_deg)))
+    s2 = s if q2_span_deg is None else float(q2_span_deg)
+    return GridSpec((-s, s, float(step_deg)), (-s2, s2, float(step_deg)))
 
 
 def exact_count(plant, controller, x_eq, grid: GridSpec, criteria: Criteria, dt: float,
@@ -91,6 +94,9 @@ class ExactCounts(NamedTuple):
         certified: (D,) bool, the candidate had an early-retirement certificate.
         total: initial conditions per map.
         timing_s: ``{"synthesis", "certify", "sweep", "total"}`` (s).
+        violation: (D,) the largest finite ``g`` of the problem's candidate checks (> 0: failed;
+            a candidate without a balance point has NaN for the checks that need one), -1 where
+            the problem has none.
     """
 
     count: np.ndarray
@@ -102,11 +108,13 @@ class ExactCounts(NamedTuple):
     certified: np.ndarray
     total: int
     timing_s: dict
+    violation: np.ndarray | None = None
 
 
 @functools.lru_cache(maxsize=16)
 def _realize_fn(problem: Problem, batched: bool) -> Callable:
-    """Jitted ``theta (D, d) -> (hard-clipped plant, controller, ok, gain norm, set point, values)``."""
+    """Jitted ``theta (D, d) -> (hard-clipped plant, controller, ok, gain norm, set point, values,
+    largest check violation)``."""
     par = problem.parametrization
 
     def one(th):
@@ -116,17 +124,24 @@ def _realize_fn(problem: Problem, batched: bool) -> Callable:
         K = jnp.ravel(r.controller.direct_gain())
         x_eq = r.plant.set_point(problem.q1)[0]
         values = jnp.stack([jnp.asarray(v, dtype=th.dtype) for v in par.values(theta)])
-        return plant, r.controller, r.ok, jnp.sqrt(jnp.sum(K * K)), x_eq, values
+        g = r.info.get("validity")
+        # the largest finite violation: a candidate without a balance point has NaN checks, but
+        # its equilibrium check says how far it is from one
+        violation = (jnp.max(jnp.where(jnp.isnan(g), -jnp.inf, g)) if g is not None
+                     else jnp.asarray(-1.0, dtype=th.dtype))
+        return plant, r.controller, r.ok, jnp.sqrt(jnp.sum(K * K)), x_eq, values, violation
 
     return jax.jit(jax.vmap(one) if batched else one)
 
 
-def realize_batch(problem: Problem, thetas) -> tuple:
-    """``(plants, controllers, ok, gain_norm, x_eq, values)`` of a batch of candidates, stacked.
+def realize_batch(problem: Problem, thetas, with_violation: bool = False) -> tuple:
+    """``(plants, controllers, ok, gain_norm, x_eq, values)`` of a batch of candidates, stacked
+    (and the largest check violation per candidate, ``with_violation``).
 
     ``plants`` are behind the problem's hard torque clip (the exact sweep's plant). One
     compiled ``vmap`` over the batch; H-infinity designs are synthesized one at a time by one
-    compiled program (no ``vmap`` over ``hinfsyn``, docs/hinf.md).
+    compiled program (no ``vmap`` over ``hinfsyn``, docs/hinf.md). ``ok`` includes the
+    problem's candidate checks.
     """
     thetas = np.asarray(thetas, dtype=np.float64)
     if thetas.ndim != 2 or thetas.shape[1] != len(problem.parametrization.variables):
@@ -135,8 +150,10 @@ def realize_batch(problem: Problem, thetas) -> tuple:
     if problem.hinf:
         fn = _realize_fn(problem, False)
         outs = [jax.tree_util.tree_map(np.asarray, fn(th)) for th in thetas]
-        return tuple(stack_trees([o[k] for o in outs]) for k in range(6))
-    return jax.tree_util.tree_map(np.asarray, _realize_fn(problem, True)(thetas))
+        out = tuple(stack_trees([o[k] for o in outs]) for k in range(7))
+    else:
+        out = jax.tree_util.tree_map(np.asarray, _realize_fn(problem, True)(thetas))
+    return tuple(out) if with_violation else tuple(out[:6])
 
 
 def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = Criteria(), dt: float = DEFAULT_DT,
@@ -156,10 +173,11 @@ def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = 
 
     Returns:
         :class:`ExactCounts`. Infeasible candidates (failed synthesis, non-finite design,
-        gain bound violated) are flagged, not raised, and cost no simulation.
+        gain bound violated, a failed candidate check) are flagged, not raised, and cost no
+        simulation.
     """
     t0 = time.perf_counter()
-    plants, ctrls, ok, norm, x_eq, values = realize_batch(problem, thetas)
+    plants, ctrls, ok, norm, x_eq, values, violation = realize_batch(problem, thetas, with_violation=True)
     D = values.shape[0]
     gmax = problem.constraint.gain_norm_max
     finite = np.array([all(np.all(np.isfinite(np.asarray(leaf[i]))) for leaf in jax.tree_util.tree_leaves(ctrls))
@@ -169,14 +187,15 @@ def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = 
         # the start's set point, evaluated as the tuning driver evaluates it
         start = make_plant(problem.parametrization.candidate.model, problem.fidelity)
         x_eq = np.broadcast_to(np.asarray(start.set_point(problem.q1)[0]), x_eq.shape)
-    x0s = np.stack([make_grid(x_eq[i], grid).x0 for i in range(D)])
     shape = grid.shape
-    # stand-ins for infeasible candidates (never simulated): a feasible one's parameters, so
-    # that no non-finite value enters the program
+    # stand-ins for infeasible candidates (never simulated): a feasible one's parameters and
+    # set point, so that no non-finite value enters the program
     ref = int(np.argmax(feasible)) if feasible.any() else None
     if ref is not None and not feasible.all():
         fix = lambda a: np.where(feasible.reshape((D,) + (1,) * (a.ndim - 1)), a, a[ref])
         plants, ctrls = jax.tree_util.tree_map(fix, plants), jax.tree_util.tree_map(fix, ctrls)
+        x_eq = fix(np.asarray(x_eq))
+    x0s = np.stack([make_grid(x_eq[i], grid).x0 for i in range(D)])
     t_synth = time.perf_counter() - t0
     t1 = time.perf_counter()
     certs = [None] * D
@@ -199,4 +218,4 @@ def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = 
     return ExactCounts(count.astype(int), feasible, np.asarray(ok, dtype=bool), np.asarray(norm, dtype=float),
                        np.asarray(values), conv, np.array([c is not None for c in certs]), int(np.prod(shape)),
                        {"synthesis": round(t_synth, 3), "certify": round(t_cert, 3), "sweep": round(t_sweep, 3),
-                        "total": round(time.perf_counter() - t0, 3)})
+                        "total": round(time.perf_counter() - t0, 3)}, np.asarray(violation, dtype=float))
