@@ -162,6 +162,14 @@ def test_validation_accepts_the_preset_and_flags_a_short_stroke():
     assert g_flat[prob.checks.index("equilibrium")] > 0 and np.isnan(g_flat[prob.checks.index("working_range")])
     ok_of = jax.jit(lambda th: realize(prob, par.candidate_at(tuple(th[i] for i in range(len(th))))).ok)
     assert not bool(ok_of(th_flat)) and bool(ok_of(_theta(prob)))
+    # a balance pose outside the declared working range (q2 = 44 deg > 40 deg): robot_lqr
+    # would refuse it, so the check does
+    th_lean = _theta(prob, **{"model.m1": 6.4, "model.m2": 3.92, "model.lc2": 0.07})
+    lean = par.candidate_at(tuple(jnp.asarray(t) for t in th_lean))
+    q2_lean = float(model.equilibrium(lean.model, Q45)[0][1])
+    assert q2_lean > lean.model.actuator.linkage.q2_max
+    g_lean = np.asarray(validity(prob, lean))
+    assert g_lean[prob.checks.index("working_range")] >= q2_lean - 0.7 > 0 and g_lean[2] <= 0
     # a stroke that covers the span but not a wider margin
     wide = dataclasses.replace(prob, validation=dataclasses.replace(prob.validation, q2_margin_deg=20.0))
     assert np.asarray(validity(wide, par.candidate))[4] > 0
@@ -211,7 +219,7 @@ def test_config_loads_with_at_least_twelve_variables():
     ("validation.q2_margin_deg=-1.0", "validation.q2_margin_deg"),
     ("validation.enabled=3", "validation.enabled"),
     ("verify.q2_span_deg=0.0", "verify.q2_span_deg"),
-    ("model.actuator.linkage.stroke=0.03", "model.actuator.linkage.q2_min"),
+    ("model.actuator.linkage.stroke=0.03", "model.actuator.linkage.q2_m"),
 ])
 def test_bad_values_name_the_key(override, key):
     with pytest.raises(ConfigError) as err:

@@ -20,9 +20,10 @@ differentiable almost everywhere, NaN where the candidate has no set point at al
   range the designer asks for) together with the grids' q2 offsets (and a margin) around the
   candidate's own balance point ``q2_eq`` -- the piston position ``x = S(q2) - S0`` stays in
   ``[0, stroke]`` (the cylinder's length in ``[S0, S0 + stroke]``) and the moment arm ``J``
-  keeps one sign with ``|J| >= 5 %`` of ``min(C, F)``. On the declared range this is the check
-  :class:`~jaxacrobot.model.Linkage` makes on construction (so a feasible candidate can always be
-  built with concrete values); here it is written as smooth terms.
+  keeps one sign with ``|J| >= 5 %`` of ``min(C, F)``; and the balance pose lies in the
+  declared range (as :func:`~jaxacrobot.control.robot_lqr` requires). On the declared range
+  this is the check :class:`~jaxacrobot.model.Linkage` makes on construction (so a feasible
+  candidate can always be built with concrete values); here it is written as smooth terms.
 
 The tuning objective (:func:`jaxacrobot.tune.objective.realize`) folds them into the
 candidate's ``ok``: an infeasible candidate is never simulated by the exact counts, scores
@@ -138,7 +139,8 @@ def _working_range(p: AcrobotParams, q2_eq, q2_span) -> Array:
     # the range the cylinder must reach: the declared working range and the grid around the set point
     lo = jnp.minimum(lk.q2_min, q2_eq + q2_span[0])
     hi = jnp.maximum(lk.q2_max, q2_eq + q2_span[1])
-    terms = [(hi - lo) / jnp.pi - 1.0]  # shorter than a half-turn: J has one zero at most
+    terms = [(hi - lo) / jnp.pi - 1.0,  # shorter than a half-turn: J has one zero at most
+             lk.q2_min - q2_eq, q2_eq - lk.q2_max]  # the balance pose inside the declared range (rad)
     floor = J_MIN_FRACTION * jnp.minimum(lk.C, lk.F)
     sign = jnp.sign(pn.moment_arm(act, 0.5 * (lo + hi)))
     for end in (lo, hi):
