@@ -13,8 +13,7 @@ of Powell-Hestenes-Rockafellar for inequalities,
 
 * ``gain``: ``||K||_2 / gain_norm_max - 1`` (the paper compared designs "with gains of
   similar magnitude");
-* ``coverage`` (``minimize`` only): ``coverage - soft fraction``.
-
+* ``coverage`` (``minimize`` only): ``coverage - soft fraction``;
 * the candidate checks of :mod:`jaxacrobot.tune.validation` (co-design of the robot: working
   range, balance point, holding force, physical fields), one ``g`` per check; a candidate that
   fails one is infeasible (``ok`` False).
@@ -23,10 +22,10 @@ A torque limit is not a constraint on ``theta`` but part of the plant
 (:class:`~jaxacrobot.model.plant.Saturated`): the surrogate simulates a smooth saturation,
 the exact verification a hard clip. So is the cylinder's force limit
 (:class:`~jaxacrobot.model.plant.ForceLimited`, ``force_limit``): a torque limit
-``J(q2) [F_min, F_max]`` that moves with the state and with the candidate's actuator. So is the actuator's dynamics: ``fidelity = "lag"``
-simulates the robot's 5-state torque-lag plant (the force loop as a first-order lag), which is
-what limits an H-infinity design of the cutoffs (a design that ignores the lag destabilizes
-the loop).
+``J(q2) [F_min, F_max]`` that moves with the state and with the candidate's actuator. So is
+the actuator's dynamics: ``fidelity = "lag"`` simulates the robot's 5-state torque-lag plant
+(the force loop as a first-order lag), which is what limits an H-infinity design of the
+cutoffs (a design that ignores the lag destabilizes the loop).
 """
 
 import dataclasses
