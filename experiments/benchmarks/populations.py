@@ -55,7 +55,7 @@ thetas, draws = [], 0
 while len(thetas) < n:  # feasible draws (an LQR solve each; not timed)
     th = rng.uniform(box[:, 0], box[:, 1], size=(4 * n, len(box)))
     draws += len(th)
-    _, _, ok, norm, _, _ = realize_batch(problem, th)
+    _, _, ok, norm, *_ = realize_batch(problem, th)
     keep = np.asarray(ok) & (True if gmax is None else np.asarray(norm) <= gmax)
     thetas += list(th[keep])
 thetas = np.asarray(thetas[:n])

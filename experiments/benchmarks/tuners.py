@@ -156,7 +156,7 @@ def main() -> None:
             print(f"{name} {method} seed {seed}: {doc['count']} ({m['wall_s']:.1f} s, {m['simulations']} "
                   "simulations)", file=sys.stderr, flush=True)
         entries[method] = e
-    entry = {"dims": len(spec.variable), "recommended": "recommended", "config": str(config.relative_to(ROOT))
+    entry = {"dims": len(spec.parametrization().variables), "recommended": "recommended", "config": str(config.relative_to(ROOT))
              if config.is_relative_to(ROOT) else str(config), "overrides": list(args.set), "methods": entries}
     merge_summary(summary, args.budget_s, name, entry)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None

@@ -10,7 +10,10 @@ link-1 set point ``q1`` (rad; None for upright), to run on a plant of ``fidelity
   the design plant, 4 states (ideal torque) or 5 (the torque-lag plant, which measures the
   joint torque); :func:`paper_lqr` gives the paper's weights for the robot;
 * :class:`Hinf` (``kind = "hinf"``): the paper's Sec. V H-infinity design, one controller for
-  a range of set points (:func:`design_hinf`), placed at the set point (:func:`hinf_controller`).
+  a range of set points (:func:`design_hinf`), placed at the set point (:func:`hinf_controller`);
+* :class:`OutputFeedback` (``kind = "output_feedback"``): a fixed-order dynamic controller
+  measuring only ``(q1, q2)``, given by its matrices or started from an observer-based design
+  (:class:`ObserverInit`, :func:`observer_design`: an LQR gain and a Kalman observer).
 
 Also here: :func:`robot_lqr` (the LQR design with its linearization, differentiable in the
 model), and the gain schedules of :func:`gain_schedule`.
@@ -18,7 +21,7 @@ model), and the gain schedules of :func:`gain_schedule`.
 
 import dataclasses
 import math
-from typing import Any, ClassVar, NamedTuple, Union
+from typing import Any, ClassVar, Literal, NamedTuple, Union
 
 import jax
 import jax.numpy as jnp
@@ -33,7 +36,7 @@ from jaxacrobot.control.lqr import lqr
 from jaxacrobot.control.reduce import reduce
 from jaxacrobot.control.uncertain import generalized_plant, uncertain_linearization
 from jaxacrobot.control.weights import Weights
-from jaxacrobot.model.equilibria import equilibrium
+from jaxacrobot.model.equilibria import equilibrium, upright
 from jaxacrobot.model.params import AcrobotParams
 from jaxacrobot.model.plant import make_plant, torque_measurement
 from jaxacrobot.spec import FieldError
@@ -42,6 +45,10 @@ __all__ = [
     "Gains",
     "LQR",
     "Hinf",
+    "OutputFeedback",
+    "ObserverInit",
+    "ObserverDesign",
+    "observer_design",
     "Design",
     "DESIGNS",
     "paper_lqr",
@@ -303,9 +310,210 @@ class Hinf:
         return hinf_controller(design_hinf(model, self), model, math.degrees(float(q1)))
 
 
+# ---------------------------------------------------------------------------------------
+# Fixed-order dynamic output feedback
+# ---------------------------------------------------------------------------------------
+
+#: A matrix in a config: a list of rows.
+Matrix = tuple[tuple[float, ...], ...]
+#: The measured outputs of an output-feedback design: q1 and q2.
+MEASURED = 2
+
+
+@dataclasses.dataclass(frozen=True)
+class ObserverInit:
+    """An observer-based start for :class:`OutputFeedback`: an LQR gain and a Kalman observer.
+
+    The design model is the set point's linearization, 4 states (the ideal-torque plant) or 5
+    (the torque-lag plant), picked by ``len(Q)`` as for :class:`LQR`. The observer estimates
+    every design state from ``y = (q1, q2)`` and the known input (the steady-state Kalman
+    filter: process-noise intensities ``W`` on the states, measurement-noise intensities ``V``
+    on ``q1, q2``); the controller feeds the estimate back through the LQR gain
+    (:func:`observer_design`).
+
+    Attributes:
+        Q: the LQR's diagonal state weight (4 or 5 entries, >= 0); default :data:`ROBOT_Q4`.
+        R: the LQR's input weight (> 0).
+        W: process-noise intensities, one per design state (>= 0); default 1 on the two
+            velocities, 0 elsewhere (noise enters as unknown accelerations).
+        V: measurement-noise intensities on ``q1``, ``q2`` (> 0, rad^2 s).
+    """
+
+    Q: tuple[float, ...] = ROBOT_Q4
+    R: float = ROBOT_R4
+    W: tuple[float, ...] | None = None
+    V: tuple[float, float] = (1e-4, 1e-4)
+
+    def __post_init__(self):
+        n = len(self.Q)
+        if n not in (4, 5):
+            raise FieldError("ObserverInit", "Q", f"expected 4 or 5 diagonal entries, got {n}")
+        if any(not float(q) >= 0 for q in self.Q):
+            raise FieldError("ObserverInit", "Q", f"entries must be >= 0, got {list(self.Q)}")
+        if not float(self.R) > 0:
+            raise FieldError("ObserverInit", "R", f"must be > 0, got {self.R!r}")
+        if self.W is not None:
+            if len(self.W) != n:
+                raise FieldError("ObserverInit", "W", f"expected {n} entries (one per state of Q), got {len(self.W)}")
+            if any(not float(w) >= 0 for w in self.W):
+                raise FieldError("ObserverInit", "W", f"entries must be >= 0, got {list(self.W)}")
+        if any(not float(v) > 0 for v in self.V):
+            raise FieldError("ObserverInit", "V", f"entries must be > 0, got {list(self.V)}")
+
+    @property
+    def states(self) -> int:
+        return len(self.Q)
+
+    @property
+    def process_noise(self) -> tuple[float, ...]:
+        """``W``, or its default (1 on the velocities)."""
+        if self.W is not None:
+            return tuple(float(w) for w in self.W)
+        return (0.0, 0.0, 1.0, 1.0) + (0.0,) * (self.states - 4)
+
+
+class ObserverDesign(NamedTuple):
+    """Result of :func:`observer_design` (numpy).
+
+    Attributes:
+        A: (n, n), B: (n, 2), C: (1, n), D: (1, 2): the controller (``u = u_eq + C z + D y``,
+            ``zdot = A z + B y``, ``y = (q1, q2) - set point``); its state ``z`` is the estimate
+            of the design state's deviation.
+        K: (n,) the LQR gain; L: (n, 2) the observer gain.
+        plant_A: (n, n), plant_B: (n, 1): the design linearization.
+        lqr_poles: (n,) ``eig(A - B K)``; observer_poles: (n,) ``eig(A - L C_y)``.
+        x_eq: (n,) the design set point; u_eq: its holding input.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    K: np.ndarray
+    L: np.ndarray
+    plant_A: np.ndarray
+    plant_B: np.ndarray
+    lqr_poles: np.ndarray
+    observer_poles: np.ndarray
+    x_eq: np.ndarray
+    u_eq: float
+
+
+def observer_design(p: AcrobotParams, q1: Scalar | None, init: ObserverInit = ObserverInit()) -> ObserverDesign:
+    """The observer-based output-feedback controller of ``init`` at the set point ``q1``.
+
+    With the design linearization ``(A, B)`` (:func:`robot_lqr`), ``C_y = [I_2 0]``, the LQR
+    gain ``K`` and the Kalman gain ``L = P C_y^T V^-1`` (``P`` of the filter Riccati equation,
+    solved as the LQR of the dual pair ``(A^T, C_y^T)`` with weights ``W``, ``V``), the
+    controller is ``zdot = (A - B K - L C_y) z + L y``, ``u = u_eq - K z``. By the separation
+    principle its closed loop with the design plant has the poles ``eig(A - B K)`` and
+    ``eig(A - L C_y)``.
+
+    Raises:
+        ValueError: no stabilizing LQR gain or observer gain at this set point.
+    """
+    fidelity = _fidelity_of(init.states)
+    res = robot_lqr(p, q1, fidelity, jnp.asarray(init.Q, dtype=jnp.result_type(float)), init.R)
+    if not bool(res.ok):
+        raise ValueError("controller.observer: the LQR found no stabilizing gain at this set point")
+    A, B, K = np.asarray(res.A), np.asarray(res.B), np.asarray(res.K)
+    n = A.shape[0]
+    Cy = np.eye(MEASURED, n)
+    obs = lqr(jnp.asarray(A.T), jnp.asarray(Cy.T), jnp.diag(jnp.asarray(init.process_noise)),
+              jnp.diag(jnp.asarray(init.V, dtype=jnp.result_type(float))))
+    if not bool(obs.ok):
+        raise ValueError("controller.observer: no stabilizing observer gain (W, V) at this set point")
+    L = np.asarray(obs.K).T
+    Ak = A - B @ K[None, :] - L @ Cy
+    return ObserverDesign(A=Ak, B=L, C=-K[None, :], D=np.zeros((1, MEASURED)), K=K, L=L, plant_A=A, plant_B=B,
+                          lqr_poles=np.linalg.eigvals(A - B @ K[None, :]), observer_poles=np.linalg.eigvals(A - L @ Cy),
+                          x_eq=np.asarray(res.x_eq), u_eq=float(res.u_eq))
+
+
+def _rows(m) -> Matrix:
+    return tuple(tuple(float(v) for v in row) for row in np.asarray(m, dtype=float))
+
+
+@dataclasses.dataclass(frozen=True)
+class OutputFeedback:
+    """A fixed-order dynamic controller that measures only ``y = (q1, q2) - set point``.
+
+    ``zdot = A z + B y``, ``u = u_eq + C z + D y`` (python-control's lower LFT, as
+    :class:`~jaxacrobot.control.controllers.LinearController`), placed at the set point with its
+    holding torque; no velocity is measured. Every matrix entry is a field a tuning run can vary
+    (``controller.A[0][1]``; ``[[variable]] path = "controller.A"`` names them all).
+
+    Attributes:
+        A: (k, k) rows, k >= 1 (the order); B: (k, 2); C: (1, k); D: (1, 2).
+        init: ``"matrices"`` (the matrices as given) or ``"observer"``: computed from the
+            design model at the set point by :func:`observer_design` with ``observer`` (leave
+            the matrices out); :meth:`resolve` replaces such a design by its matrices, which is
+            what a tuning config's resolved form holds. Default: ``"matrices"`` when they are
+            given, else ``"observer"``.
+        observer: the observer-based start's weights (used with ``init = "observer"``).
+    """
+
+    A: Matrix = ()
+    B: Matrix = ()
+    C: Matrix = ()
+    D: Matrix = ()
+    init: Literal["matrices", "observer"] | None = None
+    observer: ObserverInit = ObserverInit()
+    kind: ClassVar[str] = "output_feedback"
+
+    def __post_init__(self):
+        owner = "OutputFeedback"
+        if self.init is None:
+            object.__setattr__(self, "init", "matrices" if any(getattr(self, m) for m in "ABCD") else "observer")
+        if self.init not in ("matrices", "observer"):
+            raise FieldError(owner, "init", f"expected 'matrices' or 'observer', got {self.init!r}")
+        if self.init == "observer":
+            for name in "ABCD":
+                if getattr(self, name):
+                    raise FieldError(owner, name, "leave the matrices out with init = \"observer\" (they are computed "
+                                     "from the model at the set point)")
+            return
+        k = len(self.A)
+        if k == 0:
+            raise FieldError(owner, "A", "required with init = \"matrices\": k rows of k numbers (k >= 1), "
+                             "or init = \"observer\"")
+        for name, shape in (("A", (k, k)), ("B", (k, MEASURED)), ("C", (1, k)), ("D", (1, MEASURED))):
+            m = getattr(self, name)
+            if len(m) != shape[0] or any(len(row) != shape[1] for row in m):
+                got = f"{len(m)} rows of " + ", ".join(str(len(r)) for r in m) if m else "no rows"
+                raise FieldError(owner, name, f"expected {shape[0]} rows of {shape[1]} numbers (k = {k}: y = q1, q2), "
+                                 f"got {got}")
+            if not is_traced(m) and not np.all(np.isfinite(np.asarray(m, dtype=float))):
+                raise FieldError(owner, name, "entries must be finite")
+
+    @property
+    def states(self) -> int:
+        """Plant states the design needs: the 4 mechanical ones (it measures q1, q2 only)."""
+        return 4
+
+    @property
+    def order(self) -> int:
+        """The controller's order k (0 while ``init = "observer"`` is unresolved)."""
+        return len(self.A)
+
+    def resolve(self, model: AcrobotParams, q1: Scalar | None = None) -> "OutputFeedback":
+        """The design with its matrices: itself with ``init = "matrices"``, else the observer-based
+        start at ``q1`` (:func:`observer_design`) as ``init = "matrices"``."""
+        if self.init == "matrices":
+            return self
+        d = observer_design(model, q1, self.observer)
+        return dataclasses.replace(self, A=_rows(d.A), B=_rows(d.B), C=_rows(d.C), D=_rows(d.D), init="matrices")
+
+    def build(self, model: AcrobotParams, q1: Scalar | None = None, fidelity: str = "ideal") -> Controller:
+        d = self.resolve(model, q1)
+        x4, tau = upright(model) if q1 is None else equilibrium(model, q1)
+        mats = (jnp.asarray(m, dtype=jnp.result_type(float)) for m in (d.A, d.B, d.C, d.D))
+        return LinearController(*mats, x4[:MEASURED], tau)
+
+
 #: The designs a config's ``[controller]`` table can name, by ``kind``.
-Design = Union[Gains, LQR, Hinf]
-DESIGNS = {c.kind: c for c in (Gains, LQR, Hinf)}
+Design = Union[Gains, LQR, Hinf, OutputFeedback]
+DESIGNS = {c.kind: c for c in (Gains, LQR, Hinf, OutputFeedback)}
 
 
 class HinfSynthesis(NamedTuple):

@@ -16,16 +16,18 @@ and it is removed when the run completes. Config schema (docs/tune.md)::
     [setpoint]                   # the robot's set point (deg); Spong/wheeled: upright
     [plant]
     fidelity = "ideal"           # the simulated plant: "ideal" (4 states) or "lag" (the robot, 5)
-    [controller]                 # the start's design, as in ROA configs (lqr, state_feedback, hinf)
-    kind = "lqr"
+    [controller]                 # the start's design, as in ROA configs (lqr, state_feedback, hinf,
+    kind = "lqr"                 # output_feedback: its matrices, or init = "observer", resolved here)
     Q = [1.0, 1.0, 1.0, 1.0]
     R = 1.0
     [[variable]]                 # any number: any numeric field of the model or the controller
-    path = "controller.R"        # e.g. model.r, controller.Q[0], controller.weights.fh
+    path = "controller.R"        # e.g. model.r, controller.Q[0], controller.weights.fh; a list or
+                                 # matrix (controller.A) stands for each of its entries
     scale = "log"                # "log", "linear" or "bounded" (with lo, hi)
     spread = 2.0                 # random search: half-width of the box around the start (theta units)
-    [constraint]                 # torque_limit_Nm (in the plant) and/or gain_norm_max (||K||_2)
-    gain_norm_max = 285.4
+                                 # (+ relative_spread |start| for a linear variable)
+    [constraint]                 # torque_limit_Nm (in the plant), gain_norm_max (||K||_2), and/or
+    gain_norm_max = 285.4        # robust_mass_inertia (with robust_decay, robust_scale)
     [goal]
     kind = "count"               # or "minimize" with variable = "model.r", coverage, bisect_steps
     [surrogate]                  # dt, horizon_s, chunk, level_deg, velocity_weight_s, speed_limit, score
@@ -63,7 +65,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxacrobot.control.controllers import LinearController, closed_loop, to_dict
-from jaxacrobot.control.designs import Design, Hinf
+from jaxacrobot.control.designs import Design, Hinf, OutputFeedback
+from jaxacrobot.control.robust import corner_scales, robust_abscissae
 from jaxacrobot.control.weights import Weights
 from jaxacrobot.drivers import figures
 from jaxacrobot.drivers.output import Progress, json_bytes, write_outputs
@@ -196,9 +199,17 @@ class TuneSpec:
             raise FieldError("", "constraint.gain_norm_max", "bounds a state-feedback gain; an H-infinity "
                              "design's gains follow from its weights")
         if (self.constraint.torque_limit_Nm is None and self.constraint.gain_norm_max is None
-                and self.plant.fidelity == "ideal"):
-            raise FieldError("", "constraint", "give torque_limit_Nm and/or gain_norm_max (with unlimited torque, "
-                             "larger gains always enlarge the basin)")
+                and not self.constraint.robust and self.plant.fidelity == "ideal"):
+            raise FieldError("", "constraint", "give torque_limit_Nm, gain_norm_max and/or robust_mass_inertia "
+                             "(with unlimited torque, larger gains always enlarge the basin)")
+        if isinstance(self.controller, OutputFeedback) and self.controller.init == "observer":
+            # the observer-based start, computed from the model at the set point: the resolved
+            # config holds its matrices (the tuned fields)
+            try:
+                resolved = self.controller.resolve(self.model, self.q1)
+            except ValueError as err:
+                raise FieldError("", "controller.observer", str(err).split(": ", 1)[-1]) from None
+            object.__setattr__(self, "controller", resolved)
         if self.criteria.reference != "set_point":
             raise FieldError("", "criteria.reference", "tuning counts against the set point (\"set_point\")")
         try:
@@ -346,6 +357,14 @@ def _entry(spec: TuneSpec, d: dict, extra: dict) -> dict:
         "gain_norm": norm,
         "feasible": bool(d["ok"]) and (gmax is None or norm <= gmax),
     }
+    c = spec.constraint
+    if c.robust:
+        alpha = np.asarray(robust_abscissae(d["controller"], d["model"], spec.q1, spec.plant.fidelity,
+                                            c.robust_mass_inertia))
+        g = (float(np.max(alpha)) + c.robust_decay) / c.robust_scale
+        entry["robust"] = {"models": [list(m) for m in corner_scales(c.robust_mass_inertia)],
+                           "max_real_eig": alpha.tolist(), "g": g}
+        entry["feasible"] = entry["feasible"] and g <= 0.0
     if spec.plant.fidelity == "lag":
         entry["closed_loop"] = closed_loop_poles(spec, d["model"], d["controller"])
     return entry

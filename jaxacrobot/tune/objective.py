@@ -13,6 +13,10 @@ of Powell-Hestenes-Rockafellar for inequalities,
 
 * ``gain``: ``||K||_2 / gain_norm_max - 1`` (the paper compared designs "with gains of
   similar magnitude");
+* ``robust``: ``(max_i alpha_i + robust_decay) / robust_scale``, ``alpha_i`` the spectral
+  abscissa of the linearized closed loop on the nominal model and the four corners of a
+  ``+-robust_mass_inertia`` error in the link masses and inertias
+  (:mod:`jaxacrobot.control.robust`): every model's loop decays at least at ``robust_decay``;
 * ``coverage`` (``minimize`` only): ``coverage - soft fraction``.
 
 A torque limit is not a constraint on ``theta`` but part of the plant
@@ -34,8 +38,9 @@ from jax.sharding import PartitionSpec
 
 from jaxacrobot._types import Array
 from jaxacrobot.control.controllers import LinearController, StateFeedback
-from jaxacrobot.control.designs import LQR, Gains, Hinf
+from jaxacrobot.control.designs import LQR, Gains, Hinf, OutputFeedback
 from jaxacrobot.control.hinf import hinfsyn
+from jaxacrobot.control.robust import perturbed_linearizations, robust_abscissae
 from jaxacrobot.control.uncertain import generalized_plant, uncertain_linearization
 from jaxacrobot.model.equilibria import equilibrium
 from jaxacrobot.model.plant import Saturated, make_plant
@@ -45,22 +50,33 @@ from jaxacrobot.tune.surrogate import Margins, SurrogateSpec, hard_fraction, mar
 from jaxacrobot.tune.variables import Parametrization
 
 __all__ = ["Constraint", "Goal", "HinfSynthesisOptions", "Problem", "Evaluation", "Realized", "realize",
-           "evaluate", "constraint_names", "al_update", "sharded_margins"]
+           "evaluate", "constraint_names", "al_update", "sharded_margins", "robust_margin"]
 
 
 @dataclasses.dataclass(frozen=True)
 class Constraint:
-    """The actuator constraint every design of a problem is measured under.
+    """The constraints every design of a problem is measured under.
 
     Attributes:
         torque_limit_Nm: joint-2 torque limit in the simulated plant (N m), or None.
         gain_norm_max: bound on the state-feedback gain's 2-norm (N m per state unit), or None.
         sharpness: even exponent of the surrogate's smooth saturation (dimensionless).
+        robust_mass_inertia: robust stability: the relative error ``delta`` in the link masses
+            (m1, m2 together) and inertias (I1, I2 together) at whose four corners
+            ``(1 +- delta, 1 +- delta)``, and on the nominal model, the linearized closed loop
+            must be stable (:mod:`jaxacrobot.control.robust`), or None.
+        robust_decay: the decay rate every one of those loops must reach (1/s, >= 0): the
+            constraint is ``max Re(lambda) <= -robust_decay``.
+        robust_scale: the rate that makes the constraint dimensionless (1/s, > 0):
+            ``g = (max Re(lambda) + robust_decay) / robust_scale``.
     """
 
     torque_limit_Nm: float | None = None
     gain_norm_max: float | None = None
     sharpness: float = 8.0
+    robust_mass_inertia: float | None = None
+    robust_decay: float = 0.0
+    robust_scale: float = 1.0
 
     def __post_init__(self):
         for name in ("torque_limit_Nm", "gain_norm_max"):
@@ -69,6 +85,20 @@ class Constraint:
                 raise FieldError("Constraint", name, f"must be a finite number > 0, got {v!r}")
         if not (self.sharpness >= 2 and float(self.sharpness).is_integer() and int(self.sharpness) % 2 == 0):
             raise FieldError("Constraint", "sharpness", f"must be an even integer >= 2, got {self.sharpness!r}")
+        d = self.robust_mass_inertia
+        if d is not None and not (math.isfinite(d) and 0.0 < d < 1.0):
+            raise FieldError("Constraint", "robust_mass_inertia", f"must be a relative error in (0, 1), got {d!r}")
+        if not (math.isfinite(self.robust_decay) and self.robust_decay >= 0):
+            raise FieldError("Constraint", "robust_decay", f"must be a finite rate >= 0 (1/s), got {self.robust_decay!r}")
+        if not (math.isfinite(self.robust_scale) and self.robust_scale > 0):
+            raise FieldError("Constraint", "robust_scale", f"must be a finite rate > 0 (1/s), got {self.robust_scale!r}")
+        if d is None and (self.robust_decay, self.robust_scale) != (0.0, 1.0):
+            raise FieldError("Constraint", "robust_decay", "belongs to robust_mass_inertia (not given)")
+
+    @property
+    def robust(self) -> bool:
+        """True when the problem has the robust-stability constraint."""
+        return self.robust_mass_inertia is not None
 
     @property
     def limit(self) -> float:
@@ -192,6 +222,14 @@ class Problem:
                 unc = uncertain_linearization(self.parametrization.candidate.model, lo, hi, design.points)
             unc = jax.tree_util.tree_map(np.asarray, unc)
         object.__setattr__(self, "_uncertainty", unc)
+        # likewise the perturbed plants of the robust-stability constraint
+        lin = None
+        if self.constraint.robust and fixed_model:
+            with jax.ensure_compile_time_eval():
+                lin = perturbed_linearizations(self.parametrization.candidate.model, self.q1, self.fidelity,
+                                               self.constraint.robust_mass_inertia)
+            lin = tuple(np.asarray(m) for m in lin)
+        object.__setattr__(self, "_robust_plants", lin)
 
     @property
     def hinf(self) -> bool:
@@ -244,7 +282,7 @@ def realize(problem: Problem, candidate) -> Realized:
     if isinstance(design, LQR):
         res = design.solve(p, problem.q1)
         return Realized(plant, StateFeedback(res.K, res.x_eq, res.u_eq), res.ok, {})
-    if isinstance(design, Gains):
+    if isinstance(design, (Gains, OutputFeedback)):
         return Realized(plant, design.build(p, problem.q1, problem.fidelity), jnp.asarray(True), {})
     if isinstance(design, Hinf):
         start = problem.parametrization.candidate
@@ -266,11 +304,32 @@ def realize(problem: Problem, candidate) -> Realized:
     raise ValueError(f"controller: cannot tune a {type(design).__name__}")
 
 
+def robust_margin(problem: Problem, model, controller) -> Array:
+    """``g`` of the robust-stability constraint (:class:`Constraint`): ``(max_i alpha_i +
+    robust_decay) / robust_scale`` over the nominal and the four corner models (pure JAX).
+
+    Args:
+        problem: the problem (its constraint, set point and plant fidelity).
+        model: the candidate's model (when it is the start's, which it is whenever no model
+            field is tuned, the perturbed plants computed with the problem are used).
+        controller: the realized controller.
+    """
+    c = problem.constraint
+    if not c.robust:
+        raise ValueError("constraint.robust_mass_inertia: the problem has no robust-stability constraint")
+    same = model is problem.parametrization.candidate.model  # the start's model: its plants are computed
+    alpha = robust_abscissae(controller, model, problem.q1, problem.fidelity, c.robust_mass_inertia,
+                             linearizations=problem._robust_plants if same else None)
+    return (jnp.max(alpha) + c.robust_decay) / c.robust_scale
+
+
 def constraint_names(problem: Problem) -> tuple[str, ...]:
     """Names of the constraints ``g <= 0`` of the problem, in multiplier order."""
     names = []
     if problem.constraint.gain_norm_max is not None:
         names.append("gain")
+    if problem.constraint.robust:
+        names.append("robust")
     if problem.goal.kind == "minimize":
         names.append("coverage")
     return tuple(names)
@@ -350,6 +409,8 @@ def evaluate(problem: Problem, theta, temperature: Array, multipliers: Array) ->
     gs = []
     if problem.constraint.gain_norm_max is not None:
         gs.append(gain_norm / problem.constraint.gain_norm_max - 1.0)
+    if problem.constraint.robust:
+        gs.append(robust_margin(problem, r.plant.model, r.controller))
     values = jnp.stack([jnp.asarray(v, dtype=jnp.float64) for v in par.values(theta)])
     if problem.goal.kind == "minimize":
         i = par.index(problem.goal.variable)

@@ -202,11 +202,13 @@ def _row(problem, k, t, lr, ev, grad, lam, theta, cnames, elapsed):
 def select_best(problem: Problem, rows: list) -> int | None:
     """The iterate a run reports, chosen on the surrogate (never on the exact count).
 
-    Feasible rows (synthesis ok, gain bound met) only. ``count``: the largest hard
-    surrogate count, ties to the later iterate. ``min_radius``: among rows whose hard
-    count reaches the coverage, the smallest radius; if none does, the largest count.
+    Feasible rows (synthesis ok, gain bound and robust-stability constraint met) only.
+    ``count``: the largest hard surrogate count, ties to the later iterate. ``min_radius``:
+    among rows whose hard count reaches the coverage, the smallest radius; if none does, the
+    largest count.
     """
-    feas = [i for i, r in enumerate(rows) if r["ok"] and r.get("g_gain", -1.0) <= 0.0]
+    feas = [i for i, r in enumerate(rows)
+            if r["ok"] and r.get("g_gain", -1.0) <= 0.0 and r.get("g_robust", -1.0) <= 0.0]
     if not feas:
         return None
     if problem.goal.kind == "minimize":

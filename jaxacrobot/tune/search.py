@@ -2,8 +2,8 @@
 
 Candidates are drawn uniformly in the parametrization's box (``bounds()``, in ``theta``
 units: log-uniform for log-scale variables, uniform inside a bounded variable's interval), in
-the variables' order. The gain bound is checked before simulating
-(an LQR solve costs nothing next to a simulation), so only feasible candidates are
+the variables' order. The gain bound and the robust-stability constraint are checked before
+simulating (an LQR solve or a few eigenvalues cost nothing next to a simulation), so only feasible candidates are
 simulated and counted; the best is chosen by the same rule as the gradient run's
 (:func:`~jaxacrobot.tune.optimize.select_best`), on the same surrogate. For the
 H-infinity cutoffs every draw is simulated (no pre-check; see ``random_search``), one at a
@@ -21,8 +21,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxacrobot.tune.objective import Problem, constraint_names, realize
+from jaxacrobot.tune.objective import Problem, constraint_names, realize, robust_margin
 from jaxacrobot.tune.optimize import _row, evaluate_fn, select_best, theta_of_row
+from jaxacrobot.tune.verify import feasible_mask
 
 __all__ = ["SearchResult", "random_search"]
 
@@ -40,13 +41,15 @@ class SearchResult:
 
 @functools.lru_cache(maxsize=16)
 def _synthesis_fn(problem: Problem) -> Callable:
-    """Jitted ``theta -> (||K||_2, ok)``: the feasibility check before a simulation."""
+    """Jitted ``theta -> (||K||_2, ok, robust g)``: the feasibility check before a simulation."""
 
     @jax.jit
     def synth(theta):
         r = realize(problem, problem.parametrization.candidate_at(theta))
         K = jnp.ravel(r.controller.direct_gain())
-        return jnp.sqrt(jnp.sum(K * K)), r.ok
+        robust = (robust_margin(problem, r.plant.model, r.controller) if problem.constraint.robust
+                  else jnp.asarray(jnp.nan))
+        return jnp.sqrt(jnp.sum(K * K)), r.ok, robust
 
     return synth
 
@@ -74,7 +77,6 @@ def random_search(
     cnames = constraint_names(problem)
     box = par.bounds()
     rng = np.random.default_rng(seed)
-    gmax = problem.constraint.gain_norm_max
 
     # an LQR solve is free next to a simulation; an H-infinity synthesis is not (it is most of
     # an evaluation), so H-infinity designs simulate every draw: a failed synthesis counts as
@@ -89,8 +91,8 @@ def random_search(
         draws += 1
         theta = tuple(np.asarray(rng.uniform(*b), dtype=np.float64) for b in box)
         if precheck:
-            norm, ok = synth(theta)
-            if not bool(ok) or (gmax is not None and float(norm) > gmax):
+            norm, ok, robust = synth(theta)
+            if not feasible_mask(problem, np.asarray([ok]), np.asarray([norm]), np.asarray([robust]))[0]:
                 continue
         t0 = time.perf_counter()
         ev = ev_fn(theta, np.asarray(temperature, dtype=np.float64), lam)

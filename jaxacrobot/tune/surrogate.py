@@ -145,6 +145,9 @@ def margins(plant, controller, x0s: Array, spec: SurrogateSpec, temperature: Arr
     # set point of the whole closed loop (unmeasured plant states from the first IC)
     x_set = jnp.concatenate([x_eq, xs0[n_meas:, 0]]) if n_plant > n_meas else x_eq
     xi_set = jnp.concatenate([x_set, jnp.zeros(controller.state_size, dtype=x_set.dtype)])
+    # the mechanical set point the margin measures from: a controller measuring fewer than the
+    # 4 mechanical states (an output feedback of q1, q2) is at rest there, velocities zero
+    x_ref = x_eq[:4] if n_meas >= 4 else jnp.concatenate([x_eq, jnp.zeros(4 - n_meas, dtype=x_eq.dtype)])
     lim = math.radians(spec.limit_deg)
     dt = spec.dt
 
@@ -152,7 +155,7 @@ def margins(plant, controller, x0s: Array, spec: SurrogateSpec, temperature: Arr
     rho2 = math.radians(spec.level_deg) ** 2
 
     def margin_of(xi):
-        d = xi[:4] - x_eq[:4, None]
+        d = xi[:4] - x_ref[:, None]
         V = d[0] ** 2 + d[1] ** 2 + w2 * (d[2] ** 2 + d[3] ** 2)
         return math.log(rho2) - jnp.log(V + _FLOOR * rho2)
 

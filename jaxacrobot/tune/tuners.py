@@ -43,8 +43,9 @@ candidates).
 The exact score a method maximizes: the count of the training grid (``goal.kind = "count"``);
 for ``goal.kind = "minimize"`` ``1 + (hi - v) / (hi - lo)`` for a design that covers the
 coverage (the smaller the variable the better) and ``count / needed`` for one that does not.
-An infeasible candidate scores ``-(1 + excess)`` (the gain bound's relative excess, 9 for a
-failed synthesis), below every feasible one.
+An infeasible candidate scores ``-(1 + excess)`` (the gain bound's relative excess plus the
+robust-stability constraint's ``g``, 9 for a failed synthesis; :func:`~jaxacrobot.tune.verify.constraint_excess`),
+below every feasible one.
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ from jaxacrobot.roa.sweep import DEFAULT_DT, Criteria
 from jaxacrobot.tune.objective import Problem
 from jaxacrobot.tune.optimize import OptimizerSpec, optimize, theta_of_row
 from jaxacrobot.tune.refine import evaluate_jacobian, margin_jacobian_fn, normalized_ascent
-from jaxacrobot.tune.verify import ExactCounts, exact_counts, realize_batch
+from jaxacrobot.tune.verify import ExactCounts, constraint_excess, exact_counts, feasible_mask, realize_batch
 
 __all__ = ["METHODS", "STOCHASTIC", "ExactSetting", "Budget", "TunerResult", "run_method", "exact_scores",
            "POPULATION", "GLOBAL_FRACTION", "STARTS", "STEPS", "compile_seconds", "cold_start", "goal_direction",
@@ -212,10 +213,8 @@ class TunerResult:
 
 def exact_scores(problem: Problem, res: ExactCounts) -> np.ndarray:
     """(D,) the exact score of each candidate (larger is better; see the module docstring)."""
-    gmax = problem.constraint.gain_norm_max
-    excess = np.where(res.ok, 0.0 if gmax is None else np.maximum(0.0, res.gain_norm / gmax - 1.0), 8.0)
-    excess = np.where(np.isfinite(excess), excess, 8.0)
-    infeasible = -(1.0 + excess)
+    robust = res.robust if res.robust is not None else np.full(res.count.shape, np.nan)
+    infeasible = -(1.0 + constraint_excess(problem, res.ok, res.gain_norm, robust))
     if problem.goal.kind == "minimize":
         par = problem.parametrization
         i = par.index(problem.goal.variable)
@@ -281,16 +280,15 @@ def _feasible_draws(run: _Run, rng: np.random.Generator, n: int) -> np.ndarray |
     d = len(run.lo)
     if problem.hinf:
         return run.theta_of(rng.uniform(size=(n, d)))
-    gmax = problem.constraint.gain_norm_max
     out = []
     for _ in range(200):
         if not run.budget.allows(("synthesis", n)):
             return None
         t0 = time.perf_counter()
         th = run.theta_of(rng.uniform(size=(n, d)))
-        _, ctrls, ok, norm, _, _ = realize_batch(problem, th)
+        rb = realize_batch(problem, th)
         run.budget.spent(("synthesis", n), t0)
-        keep = np.asarray(ok) & np.isfinite(norm) & (True if gmax is None else np.asarray(norm) <= gmax)
+        keep = feasible_mask(problem, rb.ok, rb.gain_norm, rb.robust)
         run.budget.counts["candidates"] += n
         run.budget.counts["infeasible"] += int((~keep).sum())
         out += list(th[keep])

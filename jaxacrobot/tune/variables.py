@@ -13,6 +13,11 @@ field to an unconstrained scalar ``theta``:
 of () arrays in the variables' order (the order the random search draws in), and
 ``candidate_at(theta)`` rebuilds the candidate with :func:`jaxacrobot.spec.replace_path` --
 one name from the config to the gradient, no re-packing on the way.
+
+A path that names a list or a matrix (``"controller.A"`` of an output-feedback design,
+``"controller.Q"``, ``"controller.K"``) stands for every entry: :class:`Parametrization`
+expands it into one variable per number, in row-major order (``controller.A[0][0]``,
+``controller.A[0][1]``, ...), each with the table's scale, bounds and spreads.
 """
 
 from __future__ import annotations
@@ -58,6 +63,10 @@ class Variable:
         spread: the random search's box half-width around the start, in ``theta`` units
             (``"log"``: natural-log units, ``e^2 = 7.4x`` for 2); a ``"bounded"`` variable is
             drawn uniformly over the middle 98 % of its interval instead.
+        relative_spread: ``"linear"`` only: a part of the half-width proportional to the
+            start, ``spread + relative_spread |start|`` (for entries of a matrix whose
+            magnitudes differ: each moves in proportion to its own size, and ``spread`` keeps
+            a zero entry's box open).
     """
 
     path: str
@@ -65,6 +74,7 @@ class Variable:
     lo: float | None = None
     hi: float | None = None
     spread: float = 2.0
+    relative_spread: float = 0.0
 
     def __post_init__(self):
         try:
@@ -83,6 +93,10 @@ class Variable:
             raise FieldError("Variable", "lo", f"lo and hi belong to scale = \"bounded\", not {self.scale!r}")
         if not (math.isfinite(self.spread) and self.spread > 0):
             raise FieldError("Variable", "spread", f"must be > 0, got {self.spread!r}")
+        if not (math.isfinite(self.relative_spread) and self.relative_spread >= 0):
+            raise FieldError("Variable", "relative_spread", f"must be >= 0, got {self.relative_spread!r}")
+        if self.relative_spread and self.scale != "linear":
+            raise FieldError("Variable", "relative_spread", f"belongs to scale = \"linear\", not {self.scale!r}")
 
     def to_theta(self, v: float) -> float:
         """The unconstrained coordinate of a concrete value."""
@@ -111,7 +125,8 @@ class Variable:
         if self.scale == "bounded":
             w = self.hi - self.lo
             return unbounded(self.lo + 0.01 * w, self.lo, self.hi), unbounded(self.hi - 0.01 * w, self.lo, self.hi)
-        return start - self.spread, start + self.spread
+        half = self.spread + self.relative_spread * abs(start)
+        return start - half, start + half
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -142,15 +157,25 @@ class Parametrization:
     def __post_init__(self):
         if not self.variables:
             raise FieldError("", "variable", "nothing to tune: give at least one [[variable]]")
-        seen = set()
+        # a path naming a list or a matrix stands for each of its entries
+        expanded, origin = [], []
         for i, v in enumerate(self.variables):
-            if v.path in seen:
-                raise FieldError("", f"variable[{i}].path", f"{v.path!r} given twice")
-            seen.add(v.path)
             try:
                 value = get_path(self.candidate, v.path)
             except ValueError as err:
                 raise FieldError("", f"variable[{i}].path", str(err).split(": ", 1)[1]) from None
+            paths = _entry_paths(v.path, value) if isinstance(value, (tuple, list)) else [v.path]
+            if not paths:
+                raise FieldError("", f"variable[{i}].path", f"{v.path} has no entries")
+            expanded += [v if p == v.path else dataclasses.replace(v, path=p) for p in paths]
+            origin += [i] * len(paths)
+        object.__setattr__(self, "variables", tuple(expanded))
+        seen = set()
+        for v, i in zip(self.variables, origin):
+            if v.path in seen:
+                raise FieldError("", f"variable[{i}].path", f"{v.path!r} given twice")
+            seen.add(v.path)
+            value = get_path(self.candidate, v.path)
             if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
                 raise FieldError("", f"variable[{i}].path", f"{v.path} is not a number (got {value!r})")
             try:
@@ -190,3 +215,12 @@ class Parametrization:
     def index(self, path: str) -> int:
         """The position of ``path`` in ``theta``."""
         return self.names.index(path)
+
+
+def _entry_paths(path: str, value) -> list[str]:
+    """``path[i]...`` of every entry of a nested list, row-major."""
+    out = []
+    for i, item in enumerate(value):
+        sub = f"{path}[{i}]"
+        out += _entry_paths(sub, item) if isinstance(item, (tuple, list)) else [sub]
+    return out

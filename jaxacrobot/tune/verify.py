@@ -10,7 +10,8 @@ clip (:class:`~jaxacrobot.model.plant.Saturated`).
 one sharded program (:func:`jaxacrobot.roa.population.sweep_designs`): realized under ``jit``
 (``vmap`` over the batch; one compiled synthesis at a time for H-infinity designs), each with
 its own grid around its own set point and its own certificate. A candidate whose synthesis
-fails or that violates the gain bound is flagged infeasible and not simulated.
+fails, that violates the gain bound or the robust-stability constraint (:func:`feasible_mask`)
+is flagged infeasible and not simulated.
 """
 
 from __future__ import annotations
@@ -29,9 +30,10 @@ from jaxacrobot.roa.fragile import count_range, fragile_cells
 from jaxacrobot.roa.grid import GridSpec, make_grid
 from jaxacrobot.roa.population import compile_designs_ahead, stack_trees, sweep_designs, tree_slice
 from jaxacrobot.roa.sweep import DEFAULT_DT, Criteria, sweep
-from jaxacrobot.tune.objective import Problem, realize
+from jaxacrobot.tune.objective import Problem, realize, robust_margin
 
-__all__ = ["exact_count", "full_grid", "ExactCounts", "exact_counts", "realize_batch"]
+__all__ = ["exact_count", "full_grid", "ExactCounts", "exact_counts", "realize_batch", "RealizedBatch",
+           "feasible_mask", "constraint_excess"]
 
 
 def full_grid(step_deg: float, span_deg: float = 180.0) -> GridSpec:
@@ -91,6 +93,7 @@ class ExactCounts(NamedTuple):
         certified: (D,) bool, the candidate had an early-retirement certificate.
         total: initial conditions per map.
         timing_s: ``{"synthesis", "certify", "sweep", "total"}`` (s).
+        robust: (D,) ``g`` of the robust-stability constraint (NaN without one), or None.
     """
 
     count: np.ndarray
@@ -102,11 +105,34 @@ class ExactCounts(NamedTuple):
     certified: np.ndarray
     total: int
     timing_s: dict
+    robust: np.ndarray | None = None
+
+
+class RealizedBatch(NamedTuple):
+    """A batch of candidates as the exact sweep runs them (:func:`realize_batch`), stacked.
+
+    Attributes:
+        plants: the plants behind the problem's hard torque clip.
+        controllers: the controllers.
+        ok: (D,) the synthesis succeeded.
+        gain_norm: (D,) ``||direct gain||_2``.
+        x_eq: (D, n) the plants' set points.
+        values: (D, n_variables) the tuned fields' values.
+        robust: (D,) ``g`` of the robust-stability constraint (NaN without one).
+    """
+
+    plants: object
+    controllers: object
+    ok: np.ndarray
+    gain_norm: np.ndarray
+    x_eq: np.ndarray
+    values: np.ndarray
+    robust: np.ndarray
 
 
 @functools.lru_cache(maxsize=16)
 def _realize_fn(problem: Problem, batched: bool) -> Callable:
-    """Jitted ``theta (D, d) -> (hard-clipped plant, controller, ok, gain norm, set point, values)``."""
+    """Jitted ``theta (D, d) ->`` the fields of :class:`RealizedBatch`."""
     par = problem.parametrization
 
     def one(th):
@@ -116,13 +142,40 @@ def _realize_fn(problem: Problem, batched: bool) -> Callable:
         K = jnp.ravel(r.controller.direct_gain())
         x_eq = r.plant.set_point(problem.q1)[0]
         values = jnp.stack([jnp.asarray(v, dtype=th.dtype) for v in par.values(theta)])
-        return plant, r.controller, r.ok, jnp.sqrt(jnp.sum(K * K)), x_eq, values
+        robust = (robust_margin(problem, r.plant.model, r.controller) if problem.constraint.robust
+                  else jnp.asarray(jnp.nan, dtype=th.dtype))
+        return plant, r.controller, r.ok, jnp.sqrt(jnp.sum(K * K)), x_eq, values, robust
 
     return jax.jit(jax.vmap(one) if batched else one)
 
 
-def realize_batch(problem: Problem, thetas) -> tuple:
-    """``(plants, controllers, ok, gain_norm, x_eq, values)`` of a batch of candidates, stacked.
+def feasible_mask(problem: Problem, ok, gain_norm, robust) -> np.ndarray:
+    """(D,) bool: synthesis succeeded, finite gain, gain bound met, robust-stability constraint met."""
+    gmax = problem.constraint.gain_norm_max
+    norm = np.asarray(gain_norm, dtype=float)
+    keep = np.asarray(ok, dtype=bool) & np.isfinite(norm)
+    if gmax is not None:
+        keep &= norm <= gmax
+    if problem.constraint.robust:
+        keep &= np.asarray(robust, dtype=float) <= 0.0  # False on NaN
+    return keep
+
+
+def constraint_excess(problem: Problem, ok, gain_norm, robust) -> np.ndarray:
+    """(D,) how far each candidate is outside the constraints (0 inside): the gain bound's
+    relative excess plus the robust constraint's ``g`` where positive; 8 for a failed synthesis
+    or a non-finite value."""
+    gmax = problem.constraint.gain_norm_max
+    norm = np.asarray(gain_norm, dtype=float)
+    excess = np.zeros(norm.shape) if gmax is None else np.maximum(0.0, norm / gmax - 1.0)
+    if problem.constraint.robust:
+        excess = excess + np.maximum(0.0, np.asarray(robust, dtype=float))
+    excess = np.where(np.asarray(ok, dtype=bool), excess, 8.0)
+    return np.where(np.isfinite(excess), excess, 8.0)
+
+
+def realize_batch(problem: Problem, thetas) -> RealizedBatch:
+    """:class:`RealizedBatch` of a batch of candidates (``theta`` rows).
 
     ``plants`` are behind the problem's hard torque clip (the exact sweep's plant). One
     compiled ``vmap`` over the batch; H-infinity designs are synthesized one at a time by one
@@ -135,8 +188,8 @@ def realize_batch(problem: Problem, thetas) -> tuple:
     if problem.hinf:
         fn = _realize_fn(problem, False)
         outs = [jax.tree_util.tree_map(np.asarray, fn(th)) for th in thetas]
-        return tuple(stack_trees([o[k] for o in outs]) for k in range(6))
-    return jax.tree_util.tree_map(np.asarray, _realize_fn(problem, True)(thetas))
+        return RealizedBatch(*(stack_trees([o[k] for o in outs]) for k in range(7)))
+    return RealizedBatch(*jax.tree_util.tree_map(np.asarray, _realize_fn(problem, True)(thetas)))
 
 
 def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = Criteria(), dt: float = DEFAULT_DT,
@@ -156,15 +209,15 @@ def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = 
 
     Returns:
         :class:`ExactCounts`. Infeasible candidates (failed synthesis, non-finite design,
-        gain bound violated) are flagged, not raised, and cost no simulation.
+        gain bound or robust-stability constraint violated) are flagged, not raised, and cost
+        no simulation.
     """
     t0 = time.perf_counter()
-    plants, ctrls, ok, norm, x_eq, values = realize_batch(problem, thetas)
+    plants, ctrls, ok, norm, x_eq, values, robust = realize_batch(problem, thetas)
     D = values.shape[0]
-    gmax = problem.constraint.gain_norm_max
     finite = np.array([all(np.all(np.isfinite(np.asarray(leaf[i]))) for leaf in jax.tree_util.tree_leaves(ctrls))
                        for i in range(D)])
-    feasible = np.asarray(ok, dtype=bool) & finite & np.isfinite(norm) & (True if gmax is None else norm <= gmax)
+    feasible = finite & feasible_mask(problem, ok, norm, robust)
     if not any(v.path.startswith("model") for v in problem.parametrization.variables):
         # the start's set point, evaluated as the tuning driver evaluates it
         start = make_plant(problem.parametrization.candidate.model, problem.fidelity)
@@ -199,4 +252,4 @@ def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = 
     return ExactCounts(count.astype(int), feasible, np.asarray(ok, dtype=bool), np.asarray(norm, dtype=float),
                        np.asarray(values), conv, np.array([c is not None for c in certs]), int(np.prod(shape)),
                        {"synthesis": round(t_synth, 3), "certify": round(t_cert, 3), "sweep": round(t_sweep, 3),
-                        "total": round(time.perf_counter() - t0, 3)})
+                        "total": round(time.perf_counter() - t0, 3)}, np.asarray(robust, dtype=float))
