@@ -1,5 +1,5 @@
 """Control design: controllers, linearization, Riccati equations, LQR, H-infinity synthesis,
-reduction, and the designs a config names."""
+reduction, robust stability (:mod:`jaxacrobot.control.robust`), and the designs a config names."""
 
 from jaxacrobot.control.controllers import Controller as Controller
 from jaxacrobot.control.controllers import LinearController as LinearController
@@ -13,10 +13,13 @@ from jaxacrobot.control.designs import Gains as Gains
 from jaxacrobot.control.designs import GainSchedule as GainSchedule
 from jaxacrobot.control.designs import Hinf as Hinf
 from jaxacrobot.control.designs import HinfSynthesis as HinfSynthesis
+from jaxacrobot.control.designs import ObserverInit as ObserverInit
+from jaxacrobot.control.designs import OutputFeedback as OutputFeedback
 from jaxacrobot.control.designs import RobotLQR as RobotLQR
 from jaxacrobot.control.designs import design_hinf as design_hinf
 from jaxacrobot.control.designs import gain_schedule as gain_schedule
 from jaxacrobot.control.designs import hinf_controller as hinf_controller
+from jaxacrobot.control.designs import observer_design as observer_design
 from jaxacrobot.control.designs import paper_lqr as paper_lqr
 from jaxacrobot.control.designs import reduce_design as reduce_design
 from jaxacrobot.control.designs import robot_lqr as robot_lqr

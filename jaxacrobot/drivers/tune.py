@@ -792,6 +792,7 @@ def run_method_tune(spec: TuneSpec, method: str, budget_s: float, seed: int) -> 
         "controller": None if entry is None else entry["controller"],
         "gain_norm": None if entry is None else entry["gain_norm"],
         "feasible": None if entry is None else entry["feasible"],
+        **({"robust": None if entry is None else entry["robust"]} if spec.constraint.robust else {}),
         "count": counts,
         "total": {_grid_name(st): maps_total(st, span) for st in spec.verify.grids_deg},
         "constraint": dump(spec.constraint),
