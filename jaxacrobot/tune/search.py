@@ -3,8 +3,8 @@
 Candidates are drawn uniformly in the parametrization's box (``bounds()``, in ``theta``
 units: log-uniform for log-scale variables, uniform inside a bounded variable's interval), in
 the variables' order. The gain bound and the robust-stability constraint are checked before
-simulating (an LQR solve or a few eigenvalues cost nothing next to a simulation), so only feasible candidates are
-simulated and counted; the best is chosen by the same rule as the gradient run's
+simulating (an LQR solve or a few eigenvalues cost nothing next to a simulation), so only
+feasible candidates are simulated and counted; the best is chosen by the same rule as the gradient run's
 (:func:`~jaxacrobot.tune.optimize.select_best`), on the same surrogate. For the
 H-infinity cutoffs every draw is simulated (no pre-check; see ``random_search``), one at a
 time: a ``jit(vmap(hinfsyn))`` over many plants can hang XLA's CPU runtime (docs/hinf.md).

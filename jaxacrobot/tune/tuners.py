@@ -44,8 +44,8 @@ The exact score a method maximizes: the count of the training grid (``goal.kind 
 for ``goal.kind = "minimize"`` ``1 + (hi - v) / (hi - lo)`` for a design that covers the
 coverage (the smaller the variable the better) and ``count / needed`` for one that does not.
 An infeasible candidate scores ``-(1 + excess)`` (the gain bound's relative excess plus the
-robust-stability constraint's ``g``, 9 for a failed synthesis; :func:`~jaxacrobot.tune.verify.constraint_excess`),
-below every feasible one.
+robust-stability constraint's ``g``, 9 for a failed synthesis;
+:func:`~jaxacrobot.tune.verify.constraint_excess`), below every feasible one.
 """
 
 from __future__ import annotations
