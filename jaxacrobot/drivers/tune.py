@@ -16,16 +16,19 @@ and it is removed when the run completes. Config schema (docs/tune.md)::
     [setpoint]                   # the robot's set point (deg); Spong/wheeled: upright
     [plant]
     fidelity = "ideal"           # the simulated plant: "ideal" (4 states) or "lag" (the robot, 5)
-    [controller]                 # the start's design, as in ROA configs (lqr, state_feedback, hinf)
-    kind = "lqr"
+    [controller]                 # the start's design, as in ROA configs (lqr, state_feedback, hinf,
+    kind = "lqr"                 # output_feedback: its matrices, or init = "observer", resolved here)
     Q = [1.0, 1.0, 1.0, 1.0]
     R = 1.0
     [[variable]]                 # any number: any numeric field of the model or the controller
-    path = "controller.R"        # e.g. model.r, controller.Q[0], controller.weights.fh
+    path = "controller.R"        # e.g. model.r, controller.Q[0], controller.weights.fh; a list or
+                                 # matrix (controller.A) stands for each of its entries
     scale = "log"                # "log", "linear" or "bounded" (with lo, hi)
     spread = 2.0                 # random search: half-width of the box around the start (theta units)
-    [constraint]                 # torque_limit_Nm, force_limit (in the plant) and/or gain_norm_max (||K||_2)
-    gain_norm_max = 285.4        # force_limit = "actuator": supply x piston areas through J(q2) (the robot)
+                                 # (+ relative_spread |start| for a linear variable)
+    [constraint]                 # torque_limit_Nm, force_limit (in the plant), gain_norm_max (||K||_2),
+    gain_norm_max = 285.4        # robust_mass_inertia (with robust_decay, robust_scale); force_limit =
+                                 # "actuator": supply x piston areas through J(q2) (the robot)
     [validation]                 # candidate checks (default: on when the robot's model is tuned)
     q2_margin_deg = 0.0          # the working range covers the grids' q2 span + this
     [goal]
@@ -66,7 +69,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxacrobot.control.controllers import LinearController, closed_loop, to_dict
-from jaxacrobot.control.designs import Design, Hinf
+from jaxacrobot.control.designs import Design, Hinf, OutputFeedback
+from jaxacrobot.control.robust import corner_scales, robust_abscissae
 from jaxacrobot.control.weights import Weights
 from jaxacrobot.drivers import figures
 from jaxacrobot.drivers.output import Progress, json_bytes, write_outputs
@@ -216,12 +220,21 @@ class TuneSpec:
             raise FieldError("", "constraint.gain_norm_max", "bounds a state-feedback gain; an H-infinity "
                              "design's gains follow from its weights")
         if (self.constraint.torque_limit_Nm is None and self.constraint.gain_norm_max is None
-                and self.constraint.force_limit is None and self.plant.fidelity == "ideal"):
-            raise FieldError("", "constraint", "give torque_limit_Nm, force_limit and/or gain_norm_max (with unlimited "
-                             "torque, larger gains always enlarge the basin)")
+                and self.constraint.force_limit is None and not self.constraint.robust
+                and self.plant.fidelity == "ideal"):
+            raise FieldError("", "constraint", "give torque_limit_Nm, force_limit, gain_norm_max and/or "
+                             "robust_mass_inertia (with unlimited torque, larger gains always enlarge the basin)")
         if self.constraint.force_limit is not None and not robot:
             raise FieldError("", "constraint.force_limit", "limits a cylinder's force: needs a model with an actuator "
                              "(the robot)")
+        if isinstance(self.controller, OutputFeedback) and self.controller.init == "observer":
+            # the observer-based start, computed from the model at the set point: the resolved
+            # config holds its matrices (the tuned fields)
+            try:
+                resolved = self.controller.resolve(self.model, self.q1)
+            except ValueError as err:
+                raise FieldError("", "controller.observer", str(err).split(": ", 1)[-1]) from None
+            object.__setattr__(self, "controller", resolved)
         if self.criteria.reference != "set_point":
             raise FieldError("", "criteria.reference", "tuning counts against the set point (\"set_point\")")
         try:
@@ -370,6 +383,14 @@ def _entry(spec: TuneSpec, d: dict, extra: dict) -> dict:
         "gain_norm": norm,
         "feasible": bool(d["ok"]) and (gmax is None or norm <= gmax),
     }
+    c = spec.constraint
+    if c.robust:
+        alpha = np.asarray(robust_abscissae(d["controller"], d["model"], spec.q1, spec.plant.fidelity,
+                                            c.robust_mass_inertia))
+        g = (float(np.max(alpha)) + c.robust_decay) / c.robust_scale
+        entry["robust"] = {"models": [list(m) for m in corner_scales(c.robust_mass_inertia)],
+                           "max_real_eig": alpha.tolist(), "g": g}
+        entry["feasible"] = entry["feasible"] and g <= 0.0
     if spec.plant.fidelity == "lag":
         entry["closed_loop"] = closed_loop_poles(spec, d["model"], d["controller"])
     return entry
@@ -798,6 +819,7 @@ def run_method_tune(spec: TuneSpec, method: str, budget_s: float, seed: int) -> 
         "controller": None if entry is None else entry["controller"],
         "gain_norm": None if entry is None else entry["gain_norm"],
         "feasible": None if entry is None else entry["feasible"],
+        **({"robust": None if entry is None else entry["robust"]} if spec.constraint.robust else {}),
         "count": counts,
         "total": {_grid_name(st): maps_total(st, span, q2_span) for st in spec.verify.grids_deg},
         "constraint": dump(spec.constraint),

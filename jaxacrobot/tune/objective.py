@@ -13,6 +13,10 @@ of Powell-Hestenes-Rockafellar for inequalities,
 
 * ``gain``: ``||K||_2 / gain_norm_max - 1`` (the paper compared designs "with gains of
   similar magnitude");
+* ``robust``: ``(max_i alpha_i + robust_decay) / robust_scale``, ``alpha_i`` the spectral
+  abscissa of the linearized closed loop on the nominal model and the four corners of a
+  ``+-robust_mass_inertia`` error in the link masses and inertias
+  (:mod:`jaxacrobot.control.robust`): every model's loop decays at least at ``robust_decay``;
 * ``coverage`` (``minimize`` only): ``coverage - soft fraction``;
 * the candidate checks of :mod:`jaxacrobot.tune.validation` (co-design of the robot: working
   range, balance point, holding force, physical fields), one ``g`` per check; a candidate that
@@ -39,8 +43,9 @@ from jax.sharding import PartitionSpec
 
 from jaxacrobot._types import Array
 from jaxacrobot.control.controllers import LinearController, StateFeedback
-from jaxacrobot.control.designs import LQR, Gains, Hinf
+from jaxacrobot.control.designs import LQR, Gains, Hinf, OutputFeedback
 from jaxacrobot.control.hinf import hinfsyn
+from jaxacrobot.control.robust import perturbed_linearizations, robust_abscissae
 from jaxacrobot.control.uncertain import generalized_plant, uncertain_linearization
 from jaxacrobot.model.equilibria import equilibrium
 from jaxacrobot.model.plant import ForceLimited, Saturated, make_plant
@@ -52,12 +57,13 @@ from jaxacrobot.tune.validation import checks as _checks_of
 from jaxacrobot.tune.variables import Parametrization
 
 __all__ = ["Constraint", "Goal", "HinfSynthesisOptions", "Problem", "Evaluation", "Realized", "realize",
-           "evaluate", "constraint_names", "al_update", "sharded_margins", "validity", "grid_shift"]
+           "evaluate", "constraint_names", "al_update", "sharded_margins", "validity", "grid_shift",
+           "robust_margin"]
 
 
 @dataclasses.dataclass(frozen=True)
 class Constraint:
-    """The actuator constraint every design of a problem is measured under.
+    """The constraints every design of a problem is measured under.
 
     Attributes:
         torque_limit_Nm: joint-2 torque limit in the simulated plant (N m), or None.
@@ -67,12 +73,23 @@ class Constraint:
             (:class:`~jaxacrobot.model.plant.ForceLimited`): ``"actuator"`` for what the supply
             gives on the piston areas (each candidate's own), a number for ``|F| <=`` it (N), or
             None. A state-dependent torque limit ``J(q2) [F_min, F_max]``; needs an actuator.
+        robust_mass_inertia: robust stability: the relative error ``delta`` in the link masses
+            (m1, m2 together) and inertias (I1, I2 together) at whose four corners
+            ``(1 +- delta, 1 +- delta)``, and on the nominal model, the linearized closed loop
+            must be stable (:mod:`jaxacrobot.control.robust`), or None.
+        robust_decay: the decay rate every one of those loops must reach (1/s, >= 0): the
+            constraint is ``max Re(lambda) <= -robust_decay``.
+        robust_scale: the rate that makes the constraint dimensionless (1/s, > 0):
+            ``g = (max Re(lambda) + robust_decay) / robust_scale``.
     """
 
     torque_limit_Nm: float | None = None
     gain_norm_max: float | None = None
     sharpness: float = 8.0
     force_limit: float | str | None = None
+    robust_mass_inertia: float | None = None
+    robust_decay: float = 0.0
+    robust_scale: float = 1.0
 
     def __post_init__(self):
         for name in ("torque_limit_Nm", "gain_norm_max"):
@@ -86,11 +103,25 @@ class Constraint:
             raise FieldError("Constraint", "force_limit", f"expected \"actuator\" or a force (N), got {f!r}")
         if f is not None and not isinstance(f, str) and not (math.isfinite(f) and f > 0):
             raise FieldError("Constraint", "force_limit", f"must be a finite force > 0 (N) or \"actuator\", got {f!r}")
+        d = self.robust_mass_inertia
+        if d is not None and not (math.isfinite(d) and 0.0 < d < 1.0):
+            raise FieldError("Constraint", "robust_mass_inertia", f"must be a relative error in (0, 1), got {d!r}")
+        if not (math.isfinite(self.robust_decay) and self.robust_decay >= 0):
+            raise FieldError("Constraint", "robust_decay", f"must be a finite rate >= 0 (1/s), got {self.robust_decay!r}")
+        if not (math.isfinite(self.robust_scale) and self.robust_scale > 0):
+            raise FieldError("Constraint", "robust_scale", f"must be a finite rate > 0 (1/s), got {self.robust_scale!r}")
+        if d is None and (self.robust_decay, self.robust_scale) != (0.0, 1.0):
+            raise FieldError("Constraint", "robust_decay", "belongs to robust_mass_inertia (not given)")
 
     @property
     def force(self) -> float | None:
         """The force bound of :class:`~jaxacrobot.model.plant.ForceLimited` (N); None: the actuator's."""
         return None if self.force_limit in (None, "actuator") else float(self.force_limit)
+
+    @property
+    def robust(self) -> bool:
+        """True when the problem has the robust-stability constraint."""
+        return self.robust_mass_inertia is not None
 
     @property
     def limit(self) -> float:
@@ -223,6 +254,14 @@ class Problem:
                 unc = uncertain_linearization(self.parametrization.candidate.model, lo, hi, design.points)
             unc = jax.tree_util.tree_map(np.asarray, unc)
         object.__setattr__(self, "_uncertainty", unc)
+        # likewise the perturbed plants of the robust-stability constraint
+        lin = None
+        if self.constraint.robust and fixed_model:
+            with jax.ensure_compile_time_eval():
+                lin = perturbed_linearizations(self.parametrization.candidate.model, self.q1, self.fidelity,
+                                               self.constraint.robust_mass_inertia)
+            lin = tuple(np.asarray(m) for m in lin)
+        object.__setattr__(self, "_robust_plants", lin)
         self._init_validation()
 
     def _init_validation(self) -> None:
@@ -335,7 +374,7 @@ def _realize_design(problem: Problem, candidate) -> Realized:
     if isinstance(design, LQR):
         res = design.solve(p, problem.q1)
         return Realized(plant, StateFeedback(res.K, res.x_eq, res.u_eq), res.ok, {})
-    if isinstance(design, Gains):
+    if isinstance(design, (Gains, OutputFeedback)):
         return Realized(plant, design.build(p, problem.q1, problem.fidelity), jnp.asarray(True), {})
     if isinstance(design, Hinf):
         start = problem.parametrization.candidate
@@ -357,11 +396,32 @@ def _realize_design(problem: Problem, candidate) -> Realized:
     raise ValueError(f"controller: cannot tune a {type(design).__name__}")
 
 
+def robust_margin(problem: Problem, model, controller) -> Array:
+    """``g`` of the robust-stability constraint (:class:`Constraint`): ``(max_i alpha_i +
+    robust_decay) / robust_scale`` over the nominal and the four corner models (pure JAX).
+
+    Args:
+        problem: the problem (its constraint, set point and plant fidelity).
+        model: the candidate's model (when it is the start's, which it is whenever no model
+            field is tuned, the perturbed plants computed with the problem are used).
+        controller: the realized controller.
+    """
+    c = problem.constraint
+    if not c.robust:
+        raise ValueError("constraint.robust_mass_inertia: the problem has no robust-stability constraint")
+    same = model is problem.parametrization.candidate.model  # the start's model: its plants are computed
+    alpha = robust_abscissae(controller, model, problem.q1, problem.fidelity, c.robust_mass_inertia,
+                             linearizations=problem._robust_plants if same else None)
+    return (jnp.max(alpha) + c.robust_decay) / c.robust_scale
+
+
 def constraint_names(problem: Problem) -> tuple[str, ...]:
     """Names of the constraints ``g <= 0`` of the problem, in multiplier order."""
     names = []
     if problem.constraint.gain_norm_max is not None:
         names.append("gain")
+    if problem.constraint.robust:
+        names.append("robust")
     if problem.goal.kind == "minimize":
         names.append("coverage")
     names += list(problem.checks)
@@ -446,6 +506,8 @@ def evaluate(problem: Problem, theta, temperature: Array, multipliers: Array) ->
     gs = []
     if problem.constraint.gain_norm_max is not None:
         gs.append(gain_norm / problem.constraint.gain_norm_max - 1.0)
+    if problem.constraint.robust:
+        gs.append(robust_margin(problem, r.plant.model, r.controller))
     values = jnp.stack([jnp.asarray(v, dtype=jnp.float64) for v in par.values(theta)])
     if problem.goal.kind == "minimize":
         i = par.index(problem.goal.variable)
