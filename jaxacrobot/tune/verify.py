@@ -10,7 +10,9 @@ clip (:class:`~jaxacrobot.model.plant.Saturated`).
 one sharded program (:func:`jaxacrobot.roa.population.sweep_designs`): realized under ``jit``
 (``vmap`` over the batch; one compiled synthesis at a time for H-infinity designs), each with
 its own grid around its own set point and its own certificate. A candidate whose synthesis
-fails or that violates the gain bound is flagged infeasible and not simulated.
+fails, that violates the gain bound or the robust-stability constraint (:func:`feasible_mask`),
+or that fails the problem's candidate checks (:mod:`jaxacrobot.tune.validation`) is flagged
+infeasible and not simulated.
 """
 
 from __future__ import annotations
@@ -29,15 +31,18 @@ from jaxacrobot.roa.fragile import count_range, fragile_cells
 from jaxacrobot.roa.grid import GridSpec, make_grid
 from jaxacrobot.roa.population import compile_designs_ahead, stack_trees, sweep_designs, tree_slice
 from jaxacrobot.roa.sweep import DEFAULT_DT, Criteria, sweep
-from jaxacrobot.tune.objective import Problem, realize
+from jaxacrobot.tune.objective import Problem, realize, robust_margin
 
-__all__ = ["exact_count", "full_grid", "ExactCounts", "exact_counts", "realize_batch"]
+__all__ = ["exact_count", "full_grid", "ExactCounts", "exact_counts", "realize_batch", "RealizedBatch",
+           "feasible_mask", "constraint_excess"]
 
 
-def full_grid(step_deg: float, span_deg: float = 180.0) -> GridSpec:
-    """The zero-velocity grid over +-``span_deg`` (default 180) in both joints at ``step_deg``."""
+def full_grid(step_deg: float, span_deg: float = 180.0, q2_span_deg: float | None = None) -> GridSpec:
+    """The zero-velocity grid over +-``span_deg`` (default 180) in both joints at ``step_deg``
+    (q2 over +-``q2_span_deg`` instead when given)."""
     s = float(span_deg)
-    return GridSpec((-s, s, float(step_deg)), (-s, s, float(step_deg)))
+    s2 = s if q2_span_deg is None else float(q2_span_deg)
+    return GridSpec((-s, s, float(step_deg)), (-s2, s2, float(step_deg)))
 
 
 def exact_count(plant, controller, x_eq, grid: GridSpec, criteria: Criteria, dt: float,
@@ -91,6 +96,10 @@ class ExactCounts(NamedTuple):
         certified: (D,) bool, the candidate had an early-retirement certificate.
         total: initial conditions per map.
         timing_s: ``{"synthesis", "certify", "sweep", "total"}`` (s).
+        violation: (D,) the largest finite ``g`` of the problem's candidate checks (> 0: failed;
+            a candidate without a balance point has NaN for the checks that need one), -1 where
+            the problem has none.
+        robust: (D,) ``g`` of the robust-stability constraint (NaN without one), or None.
     """
 
     count: np.ndarray
@@ -102,11 +111,37 @@ class ExactCounts(NamedTuple):
     certified: np.ndarray
     total: int
     timing_s: dict
+    violation: np.ndarray | None = None
+    robust: np.ndarray | None = None
+
+
+class RealizedBatch(NamedTuple):
+    """A batch of candidates as the exact sweep runs them (:func:`realize_batch`), stacked.
+
+    Attributes:
+        plants: the plants behind the problem's hard torque clip.
+        controllers: the controllers.
+        ok: (D,) the synthesis succeeded and the candidate checks passed.
+        gain_norm: (D,) ``||direct gain||_2``.
+        x_eq: (D, n) the plants' set points.
+        values: (D, n_variables) the tuned fields' values.
+        violation: (D,) the largest finite ``g`` of the candidate checks (-1 without any).
+        robust: (D,) ``g`` of the robust-stability constraint (NaN without one).
+    """
+
+    plants: object
+    controllers: object
+    ok: np.ndarray
+    gain_norm: np.ndarray
+    x_eq: np.ndarray
+    values: np.ndarray
+    violation: np.ndarray
+    robust: np.ndarray
 
 
 @functools.lru_cache(maxsize=16)
 def _realize_fn(problem: Problem, batched: bool) -> Callable:
-    """Jitted ``theta (D, d) -> (hard-clipped plant, controller, ok, gain norm, set point, values)``."""
+    """Jitted ``theta (D, d) ->`` the fields of :class:`RealizedBatch`."""
     par = problem.parametrization
 
     def one(th):
@@ -116,17 +151,57 @@ def _realize_fn(problem: Problem, batched: bool) -> Callable:
         K = jnp.ravel(r.controller.direct_gain())
         x_eq = r.plant.set_point(problem.q1)[0]
         values = jnp.stack([jnp.asarray(v, dtype=th.dtype) for v in par.values(theta)])
-        return plant, r.controller, r.ok, jnp.sqrt(jnp.sum(K * K)), x_eq, values
+        g = r.info.get("validity")
+        # the largest finite violation: a candidate without a balance point has NaN checks, but
+        # its equilibrium check says how far it is from one
+        violation = (jnp.max(jnp.where(jnp.isnan(g), -jnp.inf, g)) if g is not None
+                     else jnp.asarray(-1.0, dtype=th.dtype))
+        robust = (robust_margin(problem, r.plant.model, r.controller) if problem.constraint.robust
+                  else jnp.asarray(jnp.nan, dtype=th.dtype))
+        return plant, r.controller, r.ok, jnp.sqrt(jnp.sum(K * K)), x_eq, values, violation, robust
 
     return jax.jit(jax.vmap(one) if batched else one)
 
 
-def realize_batch(problem: Problem, thetas) -> tuple:
-    """``(plants, controllers, ok, gain_norm, x_eq, values)`` of a batch of candidates, stacked.
+def feasible_mask(problem: Problem, ok, gain_norm, robust) -> np.ndarray:
+    """(D,) bool: synthesis succeeded and candidate checks passed (``ok``), finite gain, gain
+    bound met, robust-stability constraint met."""
+    gmax = problem.constraint.gain_norm_max
+    norm = np.asarray(gain_norm, dtype=float)
+    keep = np.asarray(ok, dtype=bool) & np.isfinite(norm)
+    if gmax is not None:
+        keep &= norm <= gmax
+    if problem.constraint.robust:
+        keep &= np.asarray(robust, dtype=float) <= 0.0  # False on NaN
+    return keep
+
+
+def constraint_excess(problem: Problem, ok, gain_norm, robust, violation=None) -> np.ndarray:
+    """(D,) how far each candidate is outside the constraints (0 inside): the gain bound's
+    relative excess plus the robust constraint's ``g`` where positive; where ``ok`` is False,
+    the largest violation of a failed candidate check (capped at 8), or 8 (a failed synthesis,
+    a non-finite value)."""
+    gmax = problem.constraint.gain_norm_max
+    norm = np.asarray(gain_norm, dtype=float)
+    excess = np.zeros(norm.shape) if gmax is None else np.maximum(0.0, norm / gmax - 1.0)
+    if problem.constraint.robust:
+        excess = excess + np.maximum(0.0, np.asarray(robust, dtype=float))
+    ok = np.asarray(ok, dtype=bool)
+    failed = np.full(norm.shape, 8.0)
+    if violation is not None:
+        v = np.asarray(violation, dtype=float)
+        failed = np.where(np.isfinite(v) & (v > 0), np.minimum(v, 8.0), failed)
+    excess = np.where(ok, excess, failed)
+    return np.where(np.isfinite(excess), excess, 8.0)
+
+
+def realize_batch(problem: Problem, thetas) -> RealizedBatch:
+    """:class:`RealizedBatch` of a batch of candidates (``theta`` rows).
 
     ``plants`` are behind the problem's hard torque clip (the exact sweep's plant). One
     compiled ``vmap`` over the batch; H-infinity designs are synthesized one at a time by one
-    compiled program (no ``vmap`` over ``hinfsyn``, docs/hinf.md).
+    compiled program (no ``vmap`` over ``hinfsyn``, docs/hinf.md). ``ok`` includes the
+    problem's candidate checks.
     """
     thetas = np.asarray(thetas, dtype=np.float64)
     if thetas.ndim != 2 or thetas.shape[1] != len(problem.parametrization.variables):
@@ -135,8 +210,8 @@ def realize_batch(problem: Problem, thetas) -> tuple:
     if problem.hinf:
         fn = _realize_fn(problem, False)
         outs = [jax.tree_util.tree_map(np.asarray, fn(th)) for th in thetas]
-        return tuple(stack_trees([o[k] for o in outs]) for k in range(6))
-    return jax.tree_util.tree_map(np.asarray, _realize_fn(problem, True)(thetas))
+        return RealizedBatch(*(stack_trees([o[k] for o in outs]) for k in range(8)))
+    return RealizedBatch(*jax.tree_util.tree_map(np.asarray, _realize_fn(problem, True)(thetas)))
 
 
 def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = Criteria(), dt: float = DEFAULT_DT,
@@ -156,27 +231,28 @@ def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = 
 
     Returns:
         :class:`ExactCounts`. Infeasible candidates (failed synthesis, non-finite design,
-        gain bound violated) are flagged, not raised, and cost no simulation.
+        gain bound or robust-stability constraint violated, a failed candidate check) are
+        flagged, not raised, and cost no simulation.
     """
     t0 = time.perf_counter()
-    plants, ctrls, ok, norm, x_eq, values = realize_batch(problem, thetas)
+    plants, ctrls, ok, norm, x_eq, values, violation, robust = realize_batch(problem, thetas)
     D = values.shape[0]
-    gmax = problem.constraint.gain_norm_max
     finite = np.array([all(np.all(np.isfinite(np.asarray(leaf[i]))) for leaf in jax.tree_util.tree_leaves(ctrls))
                        for i in range(D)])
-    feasible = np.asarray(ok, dtype=bool) & finite & np.isfinite(norm) & (True if gmax is None else norm <= gmax)
+    feasible = finite & feasible_mask(problem, ok, norm, robust)
     if not any(v.path.startswith("model") for v in problem.parametrization.variables):
         # the start's set point, evaluated as the tuning driver evaluates it
         start = make_plant(problem.parametrization.candidate.model, problem.fidelity)
         x_eq = np.broadcast_to(np.asarray(start.set_point(problem.q1)[0]), x_eq.shape)
-    x0s = np.stack([make_grid(x_eq[i], grid).x0 for i in range(D)])
     shape = grid.shape
-    # stand-ins for infeasible candidates (never simulated): a feasible one's parameters, so
-    # that no non-finite value enters the program
+    # stand-ins for infeasible candidates (never simulated): a feasible one's parameters and
+    # set point, so that no non-finite value enters the program
     ref = int(np.argmax(feasible)) if feasible.any() else None
     if ref is not None and not feasible.all():
         fix = lambda a: np.where(feasible.reshape((D,) + (1,) * (a.ndim - 1)), a, a[ref])
         plants, ctrls = jax.tree_util.tree_map(fix, plants), jax.tree_util.tree_map(fix, ctrls)
+        x_eq = fix(np.asarray(x_eq))
+    x0s = np.stack([make_grid(x_eq[i], grid).x0 for i in range(D)])
     t_synth = time.perf_counter() - t0
     t1 = time.perf_counter()
     certs = [None] * D
@@ -199,4 +275,5 @@ def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = 
     return ExactCounts(count.astype(int), feasible, np.asarray(ok, dtype=bool), np.asarray(norm, dtype=float),
                        np.asarray(values), conv, np.array([c is not None for c in certs]), int(np.prod(shape)),
                        {"synthesis": round(t_synth, 3), "certify": round(t_cert, 3), "sweep": round(t_sweep, 3),
-                        "total": round(time.perf_counter() - t0, 3)})
+                        "total": round(time.perf_counter() - t0, 3)}, np.asarray(violation, dtype=float),
+                       np.asarray(robust, dtype=float))
