@@ -33,3 +33,22 @@ def _release_compiled_programs():
     yield
     jax.clear_caches()
     gc.collect()
+
+
+def _memory_maps() -> int:
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            return sum(1 for _ in f)
+    except OSError:  # not Linux
+        return 0
+
+
+@pytest.fixture(autouse=True)
+def _bound_memory_maps():
+    """Within a module too: free the compiled programs after a test once the process holds more
+    than half of ``vm.max_map_count``'s default (tests/test_hinf.py alone compiles programs for
+    over 30,000 maps)."""
+    yield
+    if _memory_maps() > 32000:
+        jax.clear_caches()
+        gc.collect()
