@@ -71,13 +71,15 @@ class Lookup:
         return rows[case]
 
     def tune(self, name: str, design: str, grid: str) -> str:
-        """A design's exact count in ``NAME/result.json`` on a verification grid: ``count / total``."""
+        """A design's exact count in ``NAME/result.json`` on a verification grid: ``count / total``
+        (with the fragile cells' range, ``count [lo–hi] / total``, where the result has one)."""
         rel = f"{name}/result.json"
         d = self.doc(rel)
         e = _design(d, design)
         count, total = e["count"][grid], d["total"][grid]
         self._add(f"{name}: {design}, {grid}", f"jaxacrobot tune experiments/configs/{name}.toml", count, total, rel)
-        return f"{count} / {total}"
+        fragile, rng = (e.get("fragile_count") or {}).get(grid), (e.get("count_range") or {}).get(grid)
+        return f"{_with_range(count, fragile, rng)} / {total}"
 
 
 def _design(doc: dict, design: str) -> dict:

@@ -301,6 +301,10 @@ def test_tiny_end_to_end_run_writes_its_outputs(tmp_path):
     assert res["total"] == {"180deg": 9, "90deg": 25}
     for b in res["baselines"].values():
         assert set(b["count"]) == {"180deg", "90deg"}
+    for e in [res["start"], res[res["reported_design"]], *res["baselines"].values()]:
+        for g in ("180deg", "90deg"):  # every count with its fragile cells' range
+            lo, hi = e["count_range"][g]
+            assert lo <= e["count"][g] <= hi and hi - lo <= e["fragile_count"][g]
     assert res["random_search"]["simulations"] == res["gradient_simulations"] == 3
     lines = (out / "history.csv").read_text().splitlines()
     assert len(lines) == 1 + 3 and lines[0].startswith("iteration,")

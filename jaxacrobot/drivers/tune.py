@@ -606,6 +606,8 @@ def run_tune(spec: TuneSpec, out_dir, *, resume: bool = True, progress: bool | N
         for name, e in entries.items():
             c = _count(cache, spec, f"{name}@{gname}", concrete[name], spec.verify.grid(step))
             e.setdefault("count", {})[gname] = c["count"]
+            e.setdefault("count_range", {})[gname] = c.get("count_range")
+            e.setdefault("fragile_count", {})[gname] = c.get("fragile_count")
             e.setdefault("certified_early", {})[gname] = c["certified_early"]
             e.setdefault("sweep_s", {})[gname] = c["sweep_s"]
             maps[(name, gname)] = c
@@ -626,6 +628,8 @@ def run_tune(spec: TuneSpec, out_dir, *, resume: bool = True, progress: bool | N
                 gname = _grid_name(step)
                 c = _count(cache, spec, f"bisected@{gname}", d, spec.verify.grid(step))
                 e.setdefault("count", {})[gname] = c["count"]
+                e.setdefault("count_range", {})[gname] = c.get("count_range")
+                e.setdefault("fragile_count", {})[gname] = c.get("fragile_count")
                 e.setdefault("certified_early", {})[gname] = c["certified_early"]
                 e.setdefault("sweep_s", {})[gname] = c["sweep_s"]
                 maps[("bisected", gname)] = c
