@@ -76,9 +76,10 @@ def _hinf_controllers():
 
     doc = json.loads(HINF_DESIGN.read_text())
     at = next(sp for sp in doc["set_points"] if sp["q1_deg"] == 45.0)
-    return {label: LinearController(*(np.asarray(doc[key][m]) for m in ("Ak", "Bk", "Ck", "Dk")), at["x_eq"],
-                                    at["tau_eq"])
-            for label, key in (("reduced", "reduced"), ("full", "controller"))}
+    forms = {"reduced": doc["reduced"]["controller"], "full": doc["controller"]}
+    return {label: LinearController(*(np.asarray(f[m]) for m in ("A", "B", "C", "D")), np.asarray(at["x_eq"]),
+                                    np.asarray(at["u_eq"]))
+            for label, f in forms.items()}
 
 
 def _child() -> dict:
