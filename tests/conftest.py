@@ -31,6 +31,10 @@ def _release_compiled_programs():
     recompiles of programs that two modules both use.
     """
     yield
+    _release()
+
+
+def _release() -> None:
     jax.clear_caches()
     gc.collect()
 
@@ -50,5 +54,4 @@ def _bound_memory_maps():
     over 30,000 maps)."""
     yield
     if _memory_maps() > 32000:
-        jax.clear_caches()
-        gc.collect()
+        _release()

@@ -8,11 +8,14 @@ import json
 import os
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from jaxacrobot.model import pneumatic as pn
+from jaxacrobot.spec import ConfigError, load
 
 _PARTS = {"linkage": pn.Linkage, "chambers": pn.Chambers, "loop": pn.ForceLoop}
 
@@ -55,3 +58,12 @@ def run_float32(code: str) -> None:
     env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
+
+
+def assert_edit_names_key(cls, text: str, old: str, new: str, key: str) -> None:
+    """Loading the TOML ``text`` into ``cls`` with (the first) ``old`` replaced by ``new`` raises a
+    :class:`~jaxacrobot.spec.ConfigError` whose message starts with ``key``."""
+    assert old in text
+    with pytest.raises(ConfigError) as err:
+        load(cls, tomllib.loads(text.replace(old, new, 1)))
+    assert str(err.value).startswith(key), str(err.value)

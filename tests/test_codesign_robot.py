@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import jaxacrobot.model as model
-from helpers import central_differences
+from helpers import assert_edit_names_key, central_differences
 from jaxacrobot.control.designs import LQR
 from jaxacrobot.drivers.tune import TuneSpec, build_problem
 from jaxacrobot.model.plant import ForceLimited, TorqueLagPlant, lag_dynamics
@@ -233,11 +233,7 @@ def test_bad_values_name_the_key(override, key):
     ('\nforce_limit = "actuator"', "\nforce_limit = 0.0", "constraint.force_limit"),
 ])
 def test_bad_config_text_names_the_key(old, new, key):
-    text = CONFIG.read_text()
-    assert old in text
-    with pytest.raises(ConfigError) as err:
-        load(TuneSpec, tomllib.loads(text.replace(old, new, 1)))
-    assert str(err.value).startswith(key), str(err.value)
+    assert_edit_names_key(TuneSpec, CONFIG.read_text(), old, new, key)
 
 
 def test_force_limit_needs_an_actuator():

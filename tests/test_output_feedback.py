@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.linalg
+from helpers import assert_edit_names_key
 
 import jaxacrobot.model as model
 from jaxacrobot.control.controllers import LinearController, closed_loop
@@ -22,7 +23,7 @@ from jaxacrobot.control.robust import corner_scales
 from jaxacrobot.drivers.tune import TuneSpec, build_problem
 from jaxacrobot.model.plant import TorqueLagPlant, TorquePlant
 from jaxacrobot.roa import Criteria, GridSpec, make_grid
-from jaxacrobot.spec import ConfigError, FieldError, dump, load, to_toml
+from jaxacrobot.spec import FieldError, dump, load, to_toml
 from jaxacrobot.tune import Candidate, Constraint, Goal, Parametrization, Problem, SurrogateSpec, Variable
 from jaxacrobot.tune import evaluate_fn, exact_counts, realize
 from jaxacrobot.tune.objective import robust_margin
@@ -287,10 +288,7 @@ def test_the_config_resolves_the_observer_start_and_round_trips():
     ('path = "controller.D"', 'path = "controller.A[0]"', "variable[1].path"),  # entries given twice
 ])
 def test_bad_config_values_name_the_key(old, new, key):
-    assert old in _CONFIG
-    with pytest.raises(ConfigError) as err:
-        _parse(_CONFIG.replace(old, new, 1))
-    assert str(err.value).startswith(key), str(err.value)
+    assert_edit_names_key(TuneSpec, _CONFIG, old, new, key)
 
 
 def test_the_design_validates_itself():

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import jaxacrobot.model as model
-from helpers import central_differences
+from helpers import assert_edit_names_key, central_differences
 from jaxacrobot.control.controllers import StateFeedback
 from jaxacrobot.control.designs import LQR, Hinf
 from jaxacrobot.control.weights import Weights
@@ -357,10 +357,7 @@ controller = { kind = "lqr", Q = [15.0, 15.0, 1.0, 1.0, 1.0], R = 0.1 }
     ("span_deg = 90.0", "span_deg = 200.0", "verify.span_deg"),
 ])
 def test_hinf_config_errors_name_the_key(old, new, key):
-    assert old in _HINF
-    with pytest.raises(ConfigError) as err:
-        _parse(_HINF.replace(old, new, 1))
-    assert str(err.value).startswith(key), str(err.value)
+    assert_edit_names_key(TuneSpec, _HINF, old, new, key)
 
 
 def test_hinf_config_round_trip():

@@ -434,6 +434,12 @@ def _count(cache: _Cache, spec: TuneSpec, key: str, d: dict, grid: GridSpec) -> 
     return out
 
 
+def _record(entry: dict, grid: str, c: dict) -> None:
+    """A design entry's per-grid fields from its exact count ``c`` (:func:`_count`)."""
+    for key in ("count", "count_range", "fragile_count", "certified_early", "sweep_s"):
+        entry.setdefault(key, {})[grid] = c.get(key)
+
+
 def _csv(rows: list) -> bytes:
     if not rows:
         return b""
@@ -605,11 +611,7 @@ def run_tune(spec: TuneSpec, out_dir, *, resume: bool = True, progress: bool | N
         gname = _grid_name(step)
         for name, e in entries.items():
             c = _count(cache, spec, f"{name}@{gname}", concrete[name], spec.verify.grid(step))
-            e.setdefault("count", {})[gname] = c["count"]
-            e.setdefault("count_range", {})[gname] = c.get("count_range")
-            e.setdefault("fragile_count", {})[gname] = c.get("fragile_count")
-            e.setdefault("certified_early", {})[gname] = c["certified_early"]
-            e.setdefault("sweep_s", {})[gname] = c["sweep_s"]
+            _record(e, gname, c)
             maps[(name, gname)] = c
             done += 1
             bar(done, n_jobs, f"{name} on {gname}: {c['count']}/{c['total']}")
@@ -627,11 +629,7 @@ def run_tune(spec: TuneSpec, out_dir, *, resume: bool = True, progress: bool | N
             for step in spec.verify.grids_deg:
                 gname = _grid_name(step)
                 c = _count(cache, spec, f"bisected@{gname}", d, spec.verify.grid(step))
-                e.setdefault("count", {})[gname] = c["count"]
-                e.setdefault("count_range", {})[gname] = c.get("count_range")
-                e.setdefault("fragile_count", {})[gname] = c.get("fragile_count")
-                e.setdefault("certified_early", {})[gname] = c["certified_early"]
-                e.setdefault("sweep_s", {})[gname] = c["sweep_s"]
+                _record(e, gname, c)
                 maps[("bisected", gname)] = c
             entries["bisected"] = e
     verify_s = time.perf_counter() - t0
