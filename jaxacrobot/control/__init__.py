@@ -15,6 +15,7 @@ from jaxacrobot.control.designs import Hinf as Hinf
 from jaxacrobot.control.designs import HinfSynthesis as HinfSynthesis
 from jaxacrobot.control.designs import ObserverInit as ObserverInit
 from jaxacrobot.control.designs import OutputFeedback as OutputFeedback
+from jaxacrobot.control.designs import ScheduledGains as ScheduledGains
 from jaxacrobot.control.designs import RobotLQR as RobotLQR
 from jaxacrobot.control.designs import design_hinf as design_hinf
 from jaxacrobot.control.designs import gain_schedule as gain_schedule

@@ -13,7 +13,10 @@ link-1 set point ``q1`` (rad; None for upright), to run on a plant of ``fidelity
   a range of set points (:func:`design_hinf`), placed at the set point (:func:`hinf_controller`);
 * :class:`OutputFeedback` (``kind = "output_feedback"``): a fixed-order dynamic controller
   measuring only ``(q1, q2)``, given by its matrices or started from an observer-based design
-  (:class:`ObserverInit`, :func:`observer_design`: an LQR gain and a Kalman observer).
+  (:class:`ObserverInit`, :func:`observer_design`: an LQR gain and a Kalman observer);
+* :class:`ScheduledGains` (``kind = "gain_schedule"``): state feedback whose gain is
+  interpolated, at the set point, between gains given at knots of the link-1 set point (or the
+  LQR gains there).
 
 Also here: :func:`robot_lqr` (the LQR design with its linearization, differentiable in the
 model), and the gain schedules of :func:`gain_schedule`.
@@ -46,6 +49,7 @@ __all__ = [
     "LQR",
     "Hinf",
     "OutputFeedback",
+    "ScheduledGains",
     "ObserverInit",
     "ObserverDesign",
     "observer_design",
@@ -511,9 +515,110 @@ class OutputFeedback:
         return LinearController(*mats, x4[:MEASURED], tau)
 
 
+# ---------------------------------------------------------------------------------------
+# Gain schedule over the set point
+# ---------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class ScheduledGains:
+    """State feedback scheduled on the set point: ``u = u_eq - K(q1*) (x - x_eq)``.
+
+    At the link-1 set point ``q1*`` the gain is linearly interpolated, entry by entry, between
+    the gains given at the knots ``q1_deg`` (the end gains held outside them, as
+    :func:`scheduled_gain`); ``x_eq`` and ``u_eq`` are the set point's own balance point and
+    holding input. Every gain entry is a field a tuning run can vary (``controller.K[1][0]``;
+    ``[[variable]] path = "controller.K"`` names them all).
+
+    Attributes:
+        q1_deg: the knots (deg): at least 2, strictly increasing, each in (0, 90).
+        K: one row per knot: the gain for ``[q1, q2, q1dot, q2dot]`` (4 numbers, the ideal-torque
+            plant) or with ``tau2`` (5, the torque-lag plant); used exactly as given.
+        init: ``"gains"`` (``K`` as given) or ``"lqr"``: the LQR gain of ``Q``, ``R`` at every
+            knot (:func:`gain_schedule`; leave ``K`` out); :meth:`resolve` replaces such a
+            design by its gains, which is what a tuning config's resolved form holds. Default:
+            ``"gains"`` when ``K`` is given, else ``"lqr"``.
+        Q: ``init = "lqr"``: the LQR's diagonal state weight (4 or 5 entries, >= 0; the length
+            picks the design plant, as for :class:`LQR`); default the paper's
+            ``diag(15, 15, 1, 1, 1)``.
+        R: ``init = "lqr"``: the LQR's input weight (> 0).
+    """
+
+    q1_deg: tuple[float, ...] = (30.0, 40.0, 50.0, 60.0)
+    K: Matrix = ()
+    init: Literal["gains", "lqr"] | None = None
+    Q: tuple[float, ...] = PAPER_Q5
+    R: float = PAPER_R5
+    kind: ClassVar[str] = "gain_schedule"
+
+    def __post_init__(self):
+        owner = "ScheduledGains"
+        if len(self.q1_deg) < 2:
+            raise FieldError(owner, "q1_deg", f"expected at least 2 knots (deg), got {len(self.q1_deg)}")
+        if not is_traced(self.q1_deg):
+            knots = [float(q) for q in self.q1_deg]
+            if any(not 0.0 < q < 90.0 for q in knots) or any(b <= a for a, b in zip(knots, knots[1:])):
+                raise FieldError(owner, "q1_deg", f"expected strictly increasing set points in (0, 90) deg, got {knots}")
+        if self.init is None:
+            object.__setattr__(self, "init", "gains" if self.K else "lqr")
+        if self.init not in ("gains", "lqr"):
+            raise FieldError(owner, "init", f"expected 'gains' or 'lqr', got {self.init!r}")
+        if len(self.Q) not in (4, 5):
+            raise FieldError(owner, "Q", f"expected 4 or 5 diagonal entries, got {len(self.Q)}")
+        if self.init == "lqr":
+            if self.K:
+                raise FieldError(owner, "K", "leave the gains out with init = \"lqr\" (they are the LQR gains at "
+                                 "the knots)")
+            if any(not float(q) >= 0 for q in self.Q):
+                raise FieldError(owner, "Q", f"entries must be >= 0, got {list(self.Q)}")
+            if not float(self.R) > 0:
+                raise FieldError(owner, "R", f"must be > 0, got {self.R!r}")
+            return
+        n = len(self.K[0]) if self.K else 0
+        if len(self.K) != len(self.q1_deg) or n not in (4, 5) or any(len(row) != n for row in self.K):
+            shape = ", ".join(str(len(r)) for r in self.K) or "none"
+            raise FieldError(owner, "K", f"expected {len(self.q1_deg)} rows (one per knot) of 4 or 5 numbers, got rows "
+                             f"of {shape}")
+        if not is_traced(self.K) and not np.all(np.isfinite(np.asarray(self.K, dtype=float))):
+            raise FieldError(owner, "K", "entries must be finite")
+
+    @property
+    def states(self) -> int:
+        return len(self.K[0]) if self.init == "gains" else len(self.Q)
+
+    def resolve(self, model: AcrobotParams, q1: Scalar | None = None) -> "ScheduledGains":
+        """The design with its gains: itself with ``init = "gains"``, else the LQR gains of
+        ``Q``, ``R`` at the knots (``q1`` is not used: the knots are the design points).
+
+        Raises:
+            ValueError: no stabilizing LQR gain at some knot, or a knot without a balance point.
+        """
+        if self.init == "gains":
+            return self
+        s = gain_schedule(model, np.radians(np.asarray(self.q1_deg, dtype=float)), _fidelity_of(len(self.Q)),
+                          jnp.asarray(self.Q, dtype=jnp.result_type(float)), self.R)
+        bad = [q for q, ok in zip(self.q1_deg, np.asarray(s.ok)) if not ok]
+        if bad:
+            raise ValueError(f"controller.q1_deg: the LQR found no stabilizing gain at the knot {bad[0]:g} deg")
+        return dataclasses.replace(self, K=_rows(s.K), init="gains")
+
+    def gain_at(self, q1: Scalar) -> Array:
+        """(n,) the gain at the set point ``q1`` (rad): linear in the knots, the end gains held outside."""
+        knots = jnp.radians(jnp.asarray(self.q1_deg, dtype=jnp.result_type(float)))
+        K = jnp.asarray(self.K, dtype=jnp.result_type(float))
+        return jax.vmap(lambda col: jnp.interp(q1, knots, col), in_axes=1)(K)
+
+    def build(self, model: AcrobotParams, q1: Scalar | None = None, fidelity: str = "ideal") -> Controller:
+        if q1 is None:
+            raise ValueError("setpoint.q1_deg: a gain schedule is placed at a set point of the robot")
+        d = self.resolve(model)
+        x_eq, u_eq = make_plant(model, _fidelity_of(d.states)).set_point(q1)
+        return _measured_on(StateFeedback(d.gain_at(q1), x_eq, u_eq), model, fidelity)
+
+
 #: The designs a config's ``[controller]`` table can name, by ``kind``.
-Design = Union[Gains, LQR, Hinf, OutputFeedback]
-DESIGNS = {c.kind: c for c in (Gains, LQR, Hinf, OutputFeedback)}
+Design = Union[Gains, LQR, Hinf, OutputFeedback, ScheduledGains]
+DESIGNS = {c.kind: c for c in (Gains, LQR, Hinf, OutputFeedback, ScheduledGains)}
 
 
 class HinfSynthesis(NamedTuple):

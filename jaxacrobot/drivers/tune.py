@@ -69,7 +69,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxacrobot.control.controllers import LinearController, closed_loop, to_dict
-from jaxacrobot.control.designs import Design, Hinf, OutputFeedback
+from jaxacrobot.control.designs import Design, Hinf, OutputFeedback, ScheduledGains
 from jaxacrobot.control.robust import corner_scales, robust_abscissae
 from jaxacrobot.control.weights import Weights
 from jaxacrobot.drivers import figures
@@ -235,6 +235,25 @@ class TuneSpec:
             except ValueError as err:
                 raise FieldError("", "controller.observer", str(err).split(": ", 1)[-1]) from None
             object.__setattr__(self, "controller", resolved)
+        if isinstance(self.controller, ScheduledGains):
+            if not robot:
+                raise FieldError("", "controller.kind", "a gain schedule is placed at set points of the robot")
+            if self.controller.init == "lqr":  # likewise: the LQR gains at the knots
+                try:
+                    resolved = self.controller.resolve(self.model)
+                except ValueError as err:
+                    msg = str(err).split(": ", 1)[-1]
+                    raise FieldError("", "controller.q1_deg", msg) from None
+                object.__setattr__(self, "controller", resolved)
+        if self.goal.set_points_deg is not None:
+            if not robot:
+                raise FieldError("", "goal.set_points_deg", "sums basins at set points of the robot (a model with an "
+                                 "actuator)")
+            for i, q in enumerate(self.goal.set_points_deg):
+                try:
+                    equilibrium(self.model, math.radians(float(q)))
+                except ValueError as err:
+                    raise FieldError("", f"goal.set_points_deg[{i}]", str(err).split(": ", 1)[-1]) from None
         if self.criteria.reference != "set_point":
             raise FieldError("", "criteria.reference", "tuning counts against the set point (\"set_point\")")
         try:
@@ -257,6 +276,13 @@ class TuneSpec:
     @property
     def q1(self) -> float | None:
         return self.setpoint.q1 if self.model.actuator is not None else None
+
+    @property
+    def set_points(self) -> tuple[float | None, ...]:
+        """The set points (rad) whose basins the goal sums: ``goal.set_points_deg``, else ``(q1,)``."""
+        if self.goal.set_points_deg is None:
+            return (self.q1,)
+        return tuple(math.radians(float(q)) for q in self.goal.set_points_deg)
 
     def candidate(self) -> Candidate:
         return Candidate(model=self.model, controller=self.controller)
@@ -282,9 +308,9 @@ def config_key(spec: TuneSpec) -> str:
     return hashlib.sha256(to_toml(dump(spec)).encode()).hexdigest()
 
 
-def _set_point(spec: TuneSpec, p: AcrobotParams) -> np.ndarray:
-    """The simulated plant's set point for the model ``p``."""
-    return np.asarray(make_plant(p, spec.plant.fidelity).set_point(spec.q1)[0])
+def _set_point(spec: TuneSpec, p: AcrobotParams, q1: float | None = None) -> np.ndarray:
+    """The simulated plant's set point for the model ``p`` (at ``q1``, default the config's)."""
+    return np.asarray(make_plant(p, spec.plant.fidelity).set_point(spec.q1 if q1 is None else q1)[0])
 
 
 def build_problem(spec: TuneSpec, synthesis: HinfSynthesisOptions | None = None) -> Problem:
@@ -356,13 +382,14 @@ class _Designs:
         return d
 
 
-def closed_loop_poles(spec: TuneSpec, p, controller) -> dict:
-    """Eigenvalues of the linearized closed loop (simulated plant + controller) at the set point.
+def closed_loop_poles(spec: TuneSpec, p, controller, q1: float | None = None) -> dict:
+    """Eigenvalues of the linearized closed loop (simulated plant + controller) at the set point
+    (``q1``, default the config's).
 
     ``max_abs_eig_x_dt`` is the fastest pole's ``|lambda| dt`` at the surrogate's step: RK4 is
     stable on the negative real axis up to 2.79 and on the imaginary axis up to 2.83.
     """
-    x_eq = _set_point(spec, p)
+    x_eq = _set_point(spec, p, q1)
     F = closed_loop(make_plant(p, spec.plant.fidelity), controller)
     xi = jnp.concatenate([jnp.asarray(x_eq), jnp.zeros(controller.state_size, dtype=jnp.float64)])
     eig = np.linalg.eigvals(np.asarray(jax.jacfwd(F)(xi)))
@@ -371,7 +398,7 @@ def closed_loop_poles(spec: TuneSpec, p, controller) -> dict:
             "stable": bool(np.max(eig.real) < 0)}
 
 
-def _entry(spec: TuneSpec, d: dict, extra: dict) -> dict:
+def _entry(spec: TuneSpec, d: dict, extra: dict, q1: float | None = None) -> dict:
     gmax = spec.constraint.gain_norm_max
     norm = float(np.linalg.norm(np.ravel(np.asarray(d["controller"].direct_gain()))))
     entry = {
@@ -385,14 +412,15 @@ def _entry(spec: TuneSpec, d: dict, extra: dict) -> dict:
     }
     c = spec.constraint
     if c.robust:
-        alpha = np.asarray(robust_abscissae(d["controller"], d["model"], spec.q1, spec.plant.fidelity,
+        q = spec.q1 if q1 is None else q1
+        alpha = np.asarray(robust_abscissae(d["controller"], d["model"], q, spec.plant.fidelity,
                                             c.robust_mass_inertia))
         g = (float(np.max(alpha)) + c.robust_decay) / c.robust_scale
         entry["robust"] = {"models": [list(m) for m in corner_scales(c.robust_mass_inertia)],
                            "max_real_eig": alpha.tolist(), "g": g}
         entry["feasible"] = entry["feasible"] and g <= 0.0
     if spec.plant.fidelity == "lag":
-        entry["closed_loop"] = closed_loop_poles(spec, d["model"], d["controller"])
+        entry["closed_loop"] = closed_loop_poles(spec, d["model"], d["controller"], q1)
     return entry
 
 
@@ -417,13 +445,13 @@ class _Cache:
             os.replace(tmp, self.path)
 
 
-def _count(cache: _Cache, spec: TuneSpec, key: str, d: dict, grid: GridSpec) -> dict:
+def _count(cache: _Cache, spec: TuneSpec, key: str, d: dict, grid: GridSpec, q1: float | None = None) -> dict:
     hit = cache.get(key)
     if hit is not None:
         return hit
     p = d["model"]
     plant = spec.constraint.plant(make_plant(p, spec.plant.fidelity), smooth=False)
-    res = exact_count(plant, d["controller"], _set_point(spec, p), grid, spec.criteria, spec.sim.dt,
+    res = exact_count(plant, d["controller"], _set_point(spec, p, q1), grid, spec.criteria, spec.sim.dt,
                       devices=spec.sim.devices or None, early_retirement=spec.sim.early_retirement,
                       fragility_rad=spec.sim.fragility_rad)
     out = {"count": res["count"], "total": res["total"], "fragile_count": res["fragile_count"],
@@ -533,6 +561,9 @@ def run_tune(spec: TuneSpec, out_dir, *, resume: bool = True, progress: bool | N
             checkpoint (returns None); for tests and time-boxed sessions.
         provenance: the result's ``"provenance"`` entry (:func:`jaxacrobot.drivers.provenance.record`).
     """
+    if spec.goal.set_points_deg is not None:
+        raise ConfigError("goal.set_points_deg: the full tuning run (gradient loop, random search, baselines, maps) "
+                          "counts one set point; run a problem of several with --method NAME --budget-s S")
     t_start = time.perf_counter()
     out = Path(out_dir)
     key = config_key(spec)
@@ -798,13 +829,32 @@ def run_method_tune(spec: TuneSpec, method: str, budget_s: float, seed: int) -> 
     t0 = time.perf_counter()
     entry = None
     counts = {}
+    by_set_point = None
     if res.theta is not None:
         d = _Designs(spec, problem).of_theta(res.theta)
         entry = _entry(spec, d, {})
         cache = _Cache(None)
-        for step in spec.verify.grids_deg:
-            gname = _grid_name(step)
-            counts[gname] = _count(cache, spec, gname, d, spec.verify.grid(step))["count"]
+        if spec.goal.set_points_deg is None:
+            for step in spec.verify.grids_deg:
+                gname = _grid_name(step)
+                counts[gname] = _count(cache, spec, gname, d, spec.verify.grid(step))["count"]
+        else:  # the design placed at every set point, counted there, the counts summed
+            by_set_point = []
+            for q_deg, part in zip(spec.goal.set_points_deg, problem.parts):
+                dq = _Designs(spec, part).of_theta(res.theta)
+                eq = _entry(spec, dq, {}, part.q1)
+                row = {"q1_deg": q_deg, "feasible": eq["feasible"], "gain_norm": eq["gain_norm"],
+                       "controller": eq["controller"], "count": {}}
+                if "closed_loop" in eq:
+                    row["closed_loop"] = eq["closed_loop"]
+                for step in spec.verify.grids_deg:
+                    gname = _grid_name(step)
+                    row["count"][gname] = _count(cache, spec, f"{gname}@{q_deg}", dq, spec.verify.grid(step),
+                                                 part.q1)["count"]
+                by_set_point.append(row)
+            counts = {_grid_name(st): sum(r["count"][_grid_name(st)] for r in by_set_point)
+                      for st in spec.verify.grids_deg}
+            entry["feasible"] = entry["feasible"] and all(r["feasible"] for r in by_set_point)
         entry["count"] = counts
     span, q2_span = spec.verify.span_deg, spec.verify.q2_span
     doc = {
@@ -823,7 +873,8 @@ def run_method_tune(spec: TuneSpec, method: str, budget_s: float, seed: int) -> 
         "feasible": None if entry is None else entry["feasible"],
         **({"robust": None if entry is None else entry["robust"]} if spec.constraint.robust else {}),
         "count": counts,
-        "total": {_grid_name(st): maps_total(st, span, q2_span) for st in spec.verify.grids_deg},
+        "total": {_grid_name(st): maps_total(st, span, q2_span) * len(spec.set_points) for st in spec.verify.grids_deg},
+        **({"set_points": by_set_point} if spec.goal.set_points_deg is not None else {}),
         "constraint": dump(spec.constraint),
         "goal": dump(spec.goal),
         "criteria": {**dump(spec.criteria), "dt": spec.sim.dt, "integrator": "rk4"},

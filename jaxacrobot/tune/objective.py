@@ -2,7 +2,9 @@
 
 Two goals:
 
-* ``count``: maximize the soft fraction of the training grid brought to rest;
+* ``count``: maximize the soft fraction of the training grid brought to rest; with
+  ``set_points_deg``, of the training grid around each of several set points of the robot
+  (the summed basins: :attr:`Problem.parts`, one single-set-point problem per set point);
 * ``minimize``: minimize one bounded design variable (e.g. the wheel radius ``model.r``)
   subject to a soft coverage of at least ``coverage`` (co-design).
 
@@ -43,7 +45,7 @@ from jax.sharding import PartitionSpec
 
 from jaxacrobot._types import Array
 from jaxacrobot.control.controllers import LinearController, StateFeedback
-from jaxacrobot.control.designs import LQR, Gains, Hinf, OutputFeedback
+from jaxacrobot.control.designs import LQR, Gains, Hinf, OutputFeedback, ScheduledGains
 from jaxacrobot.control.hinf import hinfsyn
 from jaxacrobot.control.robust import perturbed_linearizations, robust_abscissae
 from jaxacrobot.control.uncertain import generalized_plant, uncertain_linearization
@@ -57,7 +59,7 @@ from jaxacrobot.tune.validation import checks as _checks_of
 from jaxacrobot.tune.variables import Parametrization
 
 __all__ = ["Constraint", "Goal", "HinfSynthesisOptions", "Problem", "Evaluation", "Realized", "realize",
-           "evaluate", "constraint_names", "al_update", "sharded_margins", "validity", "grid_shift",
+           "Surrogate", "surrogate", "evaluate", "constraint_names", "al_update", "sharded_margins", "validity", "grid_shift",
            "robust_margin"]
 
 
@@ -147,16 +149,26 @@ class Goal:
         coverage: ``"minimize"``: the fraction of the training grid to cover (default 0.95).
         bisect_steps: ``"minimize"``: exact bisection steps on the variable with the others
             held at the tuned values, done by the tuning driver (0 = off; default 6).
+        set_points_deg: ``"count"`` on the robot: count the training grid around each of
+            these link-1 set points (deg, distinct, in (0, 90)) and sum the basins (a gain
+            schedule's goal); None: the problem's one set point.
     """
 
     kind: Literal["count", "minimize"] = "count"
     variable: str | None = None
     coverage: float | None = None
     bisect_steps: int | None = None
+    set_points_deg: tuple[float, ...] | None = None
 
     def __post_init__(self):
         if self.kind not in ("count", "minimize"):
             raise FieldError("Goal", "kind", f"expected 'count' or 'minimize', got {self.kind!r}")
+        sp = self.set_points_deg
+        if sp is not None:
+            if self.kind != "count":
+                raise FieldError("Goal", "set_points_deg", "only with kind = \"count\" (the summed basins)")
+            if not sp or any(not 0.0 < float(q) < 90.0 for q in sp) or len(set(sp)) != len(sp):
+                raise FieldError("Goal", "set_points_deg", f"expected distinct set points in (0, 90) deg, got {list(sp)}")
         if self.kind == "count":
             for name in ("variable", "coverage", "bisect_steps"):
                 if getattr(self, name) is not None:
@@ -217,6 +229,10 @@ class Problem:
         q2_span: ``(lo, hi)`` q2 offsets (rad) from each candidate's set point that its
             cylinder's working range must cover; None: the training grid's (``x0s``). The
             validation's margin widens it.
+
+    With ``goal.set_points_deg`` the problem is the sum of :attr:`parts`: one problem per set
+    point, whose training grid is ``x0s`` moved from the start's balance point at ``q1`` to
+    the start's balance point there (the same offsets around every set point).
     """
 
     parametrization: Parametrization
@@ -263,6 +279,36 @@ class Problem:
             lin = tuple(np.asarray(m) for m in lin)
         object.__setattr__(self, "_robust_plants", lin)
         self._init_validation()
+        self._init_parts()
+
+    def _init_parts(self) -> None:
+        sp = self.goal.set_points_deg
+        if sp is None:
+            object.__setattr__(self, "_parts", None)
+            return
+        if self.q1 is None:
+            raise FieldError("", "goal.set_points_deg", "sums basins at set points of the robot (a model with an "
+                             "actuator and setpoint.q1_deg)")
+        plant = make_plant(self.parametrization.candidate.model, self.fidelity)
+        with jax.ensure_compile_time_eval():
+            ref = np.asarray(plant.set_point(self.q1)[0], dtype=np.float64)
+            parts = []
+            for q in sp:
+                x = np.asarray(plant.set_point(math.radians(float(q)))[0], dtype=np.float64)
+                parts.append(dataclasses.replace(self, goal=Goal(), q1=math.radians(float(q)), x0s=self.x0s - ref + x))
+        object.__setattr__(self, "_parts", tuple(parts))
+
+    @property
+    def parts(self) -> tuple["Problem", ...]:
+        """The single-set-point problems whose counts the goal sums: one per
+        ``goal.set_points_deg`` (their ``q1`` each set point, their goal a plain count), or
+        ``(self,)``."""
+        return (self,) if self._parts is None else self._parts
+
+    @property
+    def runs(self) -> int:
+        """Training runs of one surrogate evaluation: ``x0s`` times the number of set points."""
+        return int(self.x0s.shape[0]) * len(self.parts)
 
     def _init_validation(self) -> None:
         start = self.parametrization.candidate
@@ -309,7 +355,7 @@ class Problem:
         return 1 if self.hinf else self.x0s.shape[0]
 
     def _key(self):
-        goal = (self.goal.kind, self.goal.variable, self.goal.coverage)  # bisect_steps is the driver's
+        goal = (self.goal.kind, self.goal.variable, self.goal.coverage, self.goal.set_points_deg)  # bisect_steps: the driver's
         return (self.parametrization, self.constraint, goal, self.x0s.shape, self.x0s.tobytes(), self.spec,
                 self.q1, self.fidelity, self.synthesis, self.penalty, self.devices, self._checks, self._q2_cover)
 
@@ -374,7 +420,7 @@ def _realize_design(problem: Problem, candidate) -> Realized:
     if isinstance(design, LQR):
         res = design.solve(p, problem.q1)
         return Realized(plant, StateFeedback(res.K, res.x_eq, res.u_eq), res.ok, {})
-    if isinstance(design, (Gains, OutputFeedback)):
+    if isinstance(design, (Gains, OutputFeedback, ScheduledGains)):
         return Realized(plant, design.build(p, problem.q1, problem.fidelity), jnp.asarray(True), {})
     if isinstance(design, Hinf):
         start = problem.parametrization.candidate
@@ -479,6 +525,44 @@ def sharded_margins(problem: Problem, plant, controller, temperature, shift=None
     return Margins(out.margin[:n], out.diverged[:n], out.dwell[:n])
 
 
+class Surrogate(NamedTuple):
+    """The surrogate simulation of one candidate over every set point of a problem (pure JAX).
+
+    Attributes:
+        margins: the training grid's :class:`~jaxacrobot.tune.surrogate.Margins`, the set
+            points' grids one after another (:attr:`Problem.parts` order).
+        gain_norm: () the largest ``||direct gain||_2`` over the set points.
+        robust: () the largest ``g`` of the robust-stability constraint, None without one.
+        validity: the candidate checks' ``g`` (the largest over the set points), None without any.
+        ok: () every set point's synthesis succeeded and passed its checks.
+    """
+
+    margins: Margins
+    gain_norm: Array
+    robust: Array | None
+    validity: Array | None
+    ok: Array
+
+
+def surrogate(problem: Problem, candidate, temperature) -> Surrogate:
+    """Realize ``candidate`` at every set point of ``problem`` (:attr:`Problem.parts`) and
+    simulate its training grids on the smooth-saturated plant (:func:`sharded_margins`)."""
+    outs = []
+    for part in problem.parts:
+        r = realize(part, candidate)
+        plant = part.constraint.plant(r.plant, smooth=True)
+        m = sharded_margins(part, plant, r.controller, temperature, grid_shift(part, r.plant))
+        K = jnp.ravel(r.controller.direct_gain())
+        robust = robust_margin(part, r.plant.model, r.controller) if part.constraint.robust else None
+        outs.append(Surrogate(m, jnp.sqrt(jnp.sum(K * K)), robust, r.info.get("validity"), r.ok))
+    if len(outs) == 1:
+        return outs[0]
+    worst = lambda xs: None if xs[0] is None else jnp.max(jnp.stack(xs), axis=0)
+    return Surrogate(jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *(o.margins for o in outs)),
+                     worst([o.gain_norm for o in outs]), worst([o.robust for o in outs]),
+                     worst([o.validity for o in outs]), jnp.all(jnp.stack([o.ok for o in outs])))
+
+
 def _psi(g, lam, mu):
     return 0.5 * mu * jnp.maximum(0.0, g + lam / mu) ** 2 - 0.5 * lam**2 / mu
 
@@ -496,18 +580,14 @@ def evaluate(problem: Problem, theta, temperature: Array, multipliers: Array) ->
         ``(loss, Evaluation)``.
     """
     par = problem.parametrization
-    candidate = par.candidate_at(theta)
-    r = realize(problem, candidate)
-    plant = problem.constraint.plant(r.plant, smooth=True)
-    m = sharded_margins(problem, plant, r.controller, temperature, grid_shift(problem, r.plant))
+    sur = surrogate(problem, par.candidate_at(theta), temperature)
+    m, gain_norm = sur.margins, sur.gain_norm
     soft = jnp.mean(m.dwell)
-    K = jnp.ravel(r.controller.direct_gain())
-    gain_norm = jnp.sqrt(jnp.sum(K * K))
     gs = []
     if problem.constraint.gain_norm_max is not None:
         gs.append(gain_norm / problem.constraint.gain_norm_max - 1.0)
     if problem.constraint.robust:
-        gs.append(robust_margin(problem, r.plant.model, r.controller))
+        gs.append(sur.robust)
     values = jnp.stack([jnp.asarray(v, dtype=jnp.float64) for v in par.values(theta)])
     if problem.goal.kind == "minimize":
         i = par.index(problem.goal.variable)
@@ -517,11 +597,11 @@ def evaluate(problem: Problem, theta, temperature: Array, multipliers: Array) ->
     else:
         objective = -soft
     if problem.checks:
-        gs += list(r.info["validity"])
+        gs += list(sur.validity)
     g = jnp.stack(gs) if gs else jnp.zeros((0,))
     loss = objective + jnp.sum(_psi(g, multipliers, problem.penalty))
     ev = Evaluation(loss, objective, soft, hard_fraction(m.margin), jnp.mean(m.diverged.astype(jnp.float64)),
-                    jax.lax.stop_gradient(g), gain_norm, values, r.ok)
+                    jax.lax.stop_gradient(g), gain_norm, values, sur.ok)
     return loss, ev
 
 

@@ -175,7 +175,7 @@ class OptimizeResult:
 
 
 def _row(problem, k, t, lr, ev, grad, lam, theta, cnames, elapsed):
-    n = int(np.asarray(problem.x0s).shape[0])
+    n = problem.runs
     names = problem.parametrization.names
     row = {"iteration": k, "temperature": t, "learning_rate": lr, "loss": float(ev.loss),
            "objective": float(ev.objective), "soft_count": float(ev.soft) * n,
@@ -212,7 +212,7 @@ def select_best(problem: Problem, rows: list) -> int | None:
     if not feas:
         return None
     if problem.goal.kind == "minimize":
-        need = problem.goal.coverage * np.asarray(problem.x0s).shape[0]
+        need = problem.goal.coverage * problem.runs
         cover = [i for i in feas if rows[i]["hard_count"] >= need - 1e-9]
         if cover:
             return min(cover, key=lambda i: (rows[i][f"value_{problem.goal.variable}"], -i))

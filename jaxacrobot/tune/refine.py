@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxacrobot.tune.objective import Problem, grid_shift, realize, sharded_margins
+from jaxacrobot.tune.objective import Problem, surrogate
 
 __all__ = ["MarginJacobian", "margin_jacobian_fn", "normalized_ascent"]
 
@@ -37,7 +37,7 @@ class MarginJacobian(NamedTuple):
     """Margins of the training grid and their derivatives at one design (numpy).
 
     Attributes:
-        margin: (N,) surrogate margins (> 0: at rest).
+        margin: (N,) surrogate margins (> 0: at rest), every set point's grid in turn.
         jacobian: (N, d) ``d margin_i / d theta_j``.
         gain_norm: ``||direct gain||_2``.
         gain_gradient: (d,) its gradient in ``theta``.
@@ -58,19 +58,17 @@ def margin_jacobian_fn(problem: Problem) -> Callable:
     """Jitted ``theta (d,) -> ((J (N, d), dgain (d,)), (margin, gain_norm, diverged, ok))``.
 
     Forward mode: ``d`` tangents through the realization (the Riccati solve or the H-infinity
-    synthesis) and the sharded surrogate simulation of the smooth-saturated plant.
+    synthesis) and the sharded surrogate simulation of the smooth-saturated plant
+    (:func:`~jaxacrobot.tune.objective.surrogate`: every set point's training grid, in order).
     """
     par = problem.parametrization
     T = jnp.asarray(1.0, dtype=jnp.float64)  # the margins do not depend on it
 
     def f(th):
         theta = tuple(th[i] for i in range(len(par.variables)))
-        r = realize(problem, par.candidate_at(theta))
-        plant = problem.constraint.plant(r.plant, smooth=True)
-        m = sharded_margins(problem, plant, r.controller, T, grid_shift(problem, r.plant))
-        K = jnp.ravel(r.controller.direct_gain())
-        gain = jnp.sqrt(jnp.sum(K * K))
-        return (m.margin, gain), (m.margin, gain, m.diverged, r.ok)
+        sur = surrogate(problem, par.candidate_at(theta), T)
+        m, gain = sur.margins, sur.gain_norm
+        return (m.margin, gain), (m.margin, gain, m.diverged, sur.ok)
 
     return jax.jit(jax.jacfwd(f, has_aux=True))
 

@@ -12,7 +12,9 @@ one sharded program (:func:`jaxacrobot.roa.population.sweep_designs`): realized 
 its own grid around its own set point and its own certificate. A candidate whose synthesis
 fails, that violates the gain bound or the robust-stability constraint (:func:`feasible_mask`),
 or that fails the problem's candidate checks (:mod:`jaxacrobot.tune.validation`) is flagged
-infeasible and not simulated.
+infeasible and not simulated. A problem that sums basins at several set points
+(``goal.set_points_deg``, :attr:`~jaxacrobot.tune.objective.Problem.parts`) counts each set
+point's grid and sums; a candidate is feasible when it is at every set point.
 """
 
 from __future__ import annotations
@@ -87,14 +89,16 @@ class ExactCounts(NamedTuple):
     """Exact counts of a population of candidates (:func:`exact_counts`); arrays over the D candidates.
 
     Attributes:
-        count: (D,) int, converged initial conditions; -1 where infeasible.
+        count: (D,) int, converged initial conditions (summed over the set points); -1 where
+            infeasible.
         feasible: (D,) bool: synthesis succeeded, finite, gain bound met (these were simulated).
         ok: (D,) bool, the synthesis succeeded.
         gain_norm: (D,) ``||direct gain||_2``.
         values: (D, n_variables) the tuned fields' values.
-        converged: (D, n1, n2) bool maps (all False where infeasible).
-        certified: (D,) bool, the candidate had an early-retirement certificate.
-        total: initial conditions per map.
+        converged: (D, n1, n2) bool maps (all False where infeasible); (D, P, n1, n2) for a
+            problem of P set points.
+        certified: (D,) bool, the candidate had an early-retirement certificate (at every set point).
+        total: initial conditions per map (summed over the set points).
         timing_s: ``{"synthesis", "certify", "sweep", "total"}`` (s).
         violation: (D,) the largest finite ``g`` of the problem's candidate checks (> 0: failed;
             a candidate without a balance point has NaN for the checks that need one), -1 where
@@ -201,12 +205,19 @@ def realize_batch(problem: Problem, thetas) -> RealizedBatch:
     ``plants`` are behind the problem's hard torque clip (the exact sweep's plant). One
     compiled ``vmap`` over the batch; H-infinity designs are synthesized one at a time by one
     compiled program (no ``vmap`` over ``hinfsyn``, docs/hinf.md). ``ok`` includes the
-    problem's candidate checks.
+    problem's candidate checks. For a problem of several set points (``Problem.parts``) the
+    flags hold over all of them (``ok`` at every one, the largest ``gain_norm``, ``violation``
+    and ``robust``) and ``plants``, ``controllers``, ``x_eq`` are the first set point's.
     """
     thetas = np.asarray(thetas, dtype=np.float64)
     if thetas.ndim != 2 or thetas.shape[1] != len(problem.parametrization.variables):
         raise ValueError(f"thetas: expected a (D, {len(problem.parametrization.variables)}) array, "
                          f"got shape {thetas.shape}")
+    if len(problem.parts) > 1:
+        rbs = [realize_batch(part, thetas) for part in problem.parts]
+        worst = lambda name: np.max(np.stack([getattr(r, name) for r in rbs]), axis=0)
+        return rbs[0]._replace(ok=np.all(np.stack([r.ok for r in rbs]), axis=0), gain_norm=worst("gain_norm"),
+                               violation=worst("violation"), robust=worst("robust"))
     if problem.hinf:
         fn = _realize_fn(problem, False)
         outs = [jax.tree_util.tree_map(np.asarray, fn(th)) for th in thetas]
@@ -215,7 +226,7 @@ def realize_batch(problem: Problem, thetas) -> RealizedBatch:
 
 
 def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = Criteria(), dt: float = DEFAULT_DT,
-                 *, early_retirement: bool = True, devices: int | None = None) -> ExactCounts:
+                 *, early_retirement: bool = True, devices: int | None = None, _require=None) -> ExactCounts:
     """Exact ROA counts of a batch of candidates in one sharded sweep.
 
     Args:
@@ -232,14 +243,20 @@ def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = 
     Returns:
         :class:`ExactCounts`. Infeasible candidates (failed synthesis, non-finite design,
         gain bound or robust-stability constraint violated, a failed candidate check) are
-        flagged, not raised, and cost no simulation.
+        flagged, not raised, and cost no simulation. A problem of several set points
+        (``Problem.parts``) is counted set point by set point (only candidates feasible at
+        every one are simulated) and the counts summed.
     """
+    if len(problem.parts) > 1:
+        return _summed_counts(problem, thetas, grid, criteria, dt, early_retirement, devices)
     t0 = time.perf_counter()
     plants, ctrls, ok, norm, x_eq, values, violation, robust = realize_batch(problem, thetas)
     D = values.shape[0]
     finite = np.array([all(np.all(np.isfinite(np.asarray(leaf[i]))) for leaf in jax.tree_util.tree_leaves(ctrls))
                        for i in range(D)])
     feasible = finite & feasible_mask(problem, ok, norm, robust)
+    if _require is not None:
+        feasible &= np.asarray(_require, dtype=bool)
     if not any(v.path.startswith("model") for v in problem.parametrization.variables):
         # the start's set point, evaluated as the tuning driver evaluates it
         start = make_plant(problem.parametrization.candidate.model, problem.fidelity)
@@ -277,3 +294,21 @@ def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = 
                        {"synthesis": round(t_synth, 3), "certify": round(t_cert, 3), "sweep": round(t_sweep, 3),
                         "total": round(time.perf_counter() - t0, 3)}, np.asarray(violation, dtype=float),
                        np.asarray(robust, dtype=float))
+
+
+def _summed_counts(problem: Problem, thetas, grid, criteria, dt, early_retirement, devices) -> ExactCounts:
+    """:func:`exact_counts` of a problem of several set points: each part's, summed."""
+    t0 = time.perf_counter()
+    rb = realize_batch(problem, thetas)
+    need = feasible_mask(problem, rb.ok, rb.gain_norm, rb.robust)
+    res = [exact_counts(part, thetas, grid, criteria, dt, early_retirement=early_retirement, devices=devices,
+                        _require=need) for part in problem.parts]
+    feasible = np.all(np.stack([r.feasible for r in res]), axis=0)
+    count = np.where(feasible, np.sum(np.stack([r.count for r in res]), axis=0), -1)
+    worst = lambda name: np.max(np.stack([getattr(r, name) for r in res]), axis=0)
+    timing = {k: round(sum(r.timing_s[k] for r in res), 3) for k in ("synthesis", "certify", "sweep")}
+    timing["total"] = round(time.perf_counter() - t0, 3)
+    return ExactCounts(count.astype(int), feasible, np.all(np.stack([r.ok for r in res]), axis=0), worst("gain_norm"),
+                       res[0].values, np.stack([r.converged for r in res], axis=1),
+                       np.all(np.stack([r.certified for r in res]), axis=0), sum(r.total for r in res), timing,
+                       worst("violation"), worst("robust"))
