@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import json
 import re
+import statistics
+import tomllib
 from pathlib import Path
 from typing import Callable
 
@@ -299,6 +301,55 @@ def surrogate_fidelity(r: Lookup) -> str:
     return "\n".join(rows)
 
 
+TUNER_METHODS = ("recommended", "recommended_no_gradient", "gradient", "random", "cmaes", "nelder_mead")
+
+
+def _grid_totals(config: Path) -> dict[str, int]:
+    """Points of each verification grid of a tuning config, times its set points (from the TOML)."""
+    doc = tomllib.loads(config.read_text())
+    verify = doc.get("verify", {})
+    span = float(verify.get("span_deg", 180.0))
+    q2 = float(verify.get("q2_span_deg", span))
+    sets = len(doc.get("goal", {}).get("set_points_deg") or [None])
+    return {f"{s:g}deg": (round(2 * span / s) + 1) * (round(2 * q2 / s) + 1) * sets
+            for s in verify.get("grids_deg", [10.0, 5.0])}
+
+
+def tuners(r: Lookup) -> str:
+    """The tuner benchmark (experiments/benchmarks/tuners.py): per problem and grid, each method's
+    median exact count over its seeds, with the range."""
+    rel = "tuners/summary.json"
+    d = r.doc(rel)
+    rows = ["| problem (variables) | grid | " + " | ".join(f"`{m}`" for m in TUNER_METHODS) + " |",
+            "| --- | --- |" + " --- |" * len(TUNER_METHODS)]
+    for name, prob in d["problems"].items():
+        totals = _grid_totals(ROOT / prob["config"])
+        command = f"python experiments/benchmarks/tuners.py --problem {name}"
+        for grid in sorted(totals, key=lambda g: -float(g.removesuffix("deg"))):
+            cells = []
+            for m in TUNER_METHODS:
+                counts = [c for c in prob["methods"].get(m, {}).get(f"count_{grid}", []) if c is not None]
+                if not counts:
+                    cells.append("—")
+                    continue
+                med = statistics.median(counts)
+                r._add(f"{name} {m} {grid} median of {len(counts)}", command, med, totals[grid], rel)
+                cell = f"{med:g}" if len(counts) == 1 else f"{med:g} [{min(counts)}–{max(counts)}]"
+                cells.append(f"**{cell}**" if m == prob.get("recommended") else cell)
+            rows.append(f"| `{name}` ({prob['dims']}) | {grid.removesuffix('deg')}° / {totals[grid]} | "
+                        + " | ".join(cells) + " |")
+        goal = tomllib.loads((ROOT / prob["config"]).read_text()).get("goal", {})
+        if goal.get("kind") == "minimize":  # the minimized variable of each reported design
+            var, cells = goal["variable"], []
+            for m in TUNER_METHODS:
+                vals = [v[var] for v in prob["methods"].get(m, {}).get("values", []) if v is not None]
+                cell = "—" if not vals else (f"{statistics.median(vals):.3f}" if len(vals) == 1 else
+                                             f"{statistics.median(vals):.3f} [{min(vals):.3f}–{max(vals):.3f}]")
+                cells.append(f"**{cell}**" if m == prob.get("recommended") and vals else cell)
+            rows.append(f"| `{name}` ({prob['dims']}) | `{var}` (smaller wins) | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
 #: name -> (file, renderer)
 TABLES: dict[str, tuple[str, Callable[[Lookup], str]]] = {
     "paper_maps": ("README.md", paper_maps),
@@ -312,6 +363,7 @@ TABLES: dict[str, tuple[str, Callable[[Lookup], str]]] = {
     "codesign_wheel": ("docs/tune.md", tune_codesign),
     "tune_hinf_cutoffs": ("docs/tune.md", tune_hinf),
     "surrogate_fidelity": ("docs/tune.md", surrogate_fidelity),
+    "tuners": ("README.md", tuners),
 }
 
 _BLOCK = re.compile(r"(<!-- results: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(\n<!-- /results -->)", re.S)

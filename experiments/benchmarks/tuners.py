@@ -140,7 +140,7 @@ def main() -> None:
     for method in methods:
         e = {"seeds": [], **{f"count_{g}": [] for g in grids}, "wall_s": [], "compile_s": [], "simulations": [],
              "gradient_evaluations": [], "candidates": [], "infeasible": [], "chosen_by": None,
-             "selection_score": [], "values": []}
+             "selection_score": [], "values": [], "feasible": [], "gain_norm": []}
         for seed in (seeds if method in STOCHASTIC else seeds[:1]):
             cold_start()
             doc, _ = run_method_tune(spec, method, args.budget_s, seed)
@@ -153,6 +153,8 @@ def main() -> None:
             e["selection_score"].append(m["selection_score"])
             e["chosen_by"] = m["chosen_by"]
             e["values"].append(doc["values"])
+            e["feasible"].append(doc["feasible"])  # under the problem's constraint, recomputed with the recount
+            e["gain_norm"].append(doc["gain_norm"])
             print(f"{name} {method} seed {seed}: {doc['count']} ({m['wall_s']:.1f} s, {m['simulations']} "
                   "simulations)", file=sys.stderr, flush=True)
         entries[method] = e
