@@ -35,6 +35,10 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
+#: whether this command keeps its compiled programs in the persistent cache (``--no-cache``: no)
+_CACHE = [True]
+
+
 def _setup_jax(sweep_options: bool = True, host_devices: bool = True) -> None:
     # Entry points own global configuration: analysis runs in float64, and on CPU every
     # core is a JAX device so sweeps shard over all of them. The CPU compiler options of
@@ -49,6 +53,10 @@ def _setup_jax(sweep_options: bool = True, host_devices: bool = True) -> None:
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    if _CACHE[0]:
+        from jaxacrobot.cache import enable_compilation_cache
+
+        enable_compilation_cache()
 
 
 def _load(cls, path, overrides=()):
@@ -350,9 +358,14 @@ def _build_parser() -> argparse.ArgumentParser:
     def with_set(p):
         p.add_argument("--set", action="append", metavar="KEY=VALUE",
                        help="override any config key, e.g. --set model.r=0.7 --set controller.R=0.5 (repeatable)")
+        return with_cache(p)
+
+    def with_cache(p):
+        p.add_argument("--no-cache", action="store_true",
+                       help="compile every program afresh (skip the persistent compilation cache)")
         return p
 
-    info = sub.add_parser("info", help="parameters, upright linearization and LQR gain of a model")
+    info = with_cache(sub.add_parser("info", help="parameters, upright linearization and LQR gain of a model"))
     info.add_argument("--model", choices=["spong", "wheeled", "robot"], required=True, help="model preset")
     info.add_argument("--r", type=float, default=None, help="wheel radius in m (wheeled only; default 0.625)")
     info.add_argument("--json", action="store_true", help="print JSON instead of text")
@@ -386,10 +399,11 @@ def _build_parser() -> argparse.ArgumentParser:
     tn.set_defaults(func=_cmd_tune)
 
     fp = sub.add_parser("fingerprint", help="the numerics fingerprint result files record (docs/results.md)")
-    fp.add_argument("--no-cache", action="store_true", help="compute it in this process instead of the cache")
+    fp.add_argument("--no-cache", action="store_true",
+                    help="compute it in this process instead of the cache (no compilation cache either)")
     fp.set_defaults(func=_cmd_fingerprint)
 
-    rep = sub.add_parser("reproduce", help="every paper ROA map (Figs. 2, 3 and the r = 3/4 m LQR)")
+    rep = with_cache(sub.add_parser("reproduce", help="every paper ROA map (Figs. 2, 3 and the r = 3/4 m LQR)"))
     rep.add_argument("--out", required=True, help="output directory, one folder per config")
     rep.add_argument("--configs", default=None, help="folder of the paper configs (default: experiments/configs)")
     rep.set_defaults(func=_cmd_reproduce)
@@ -428,6 +442,7 @@ def main(argv: list[str] | None = None) -> int:
         argv = sys.argv[1:] if argv is None else list(argv)
         args = parser.parse_args(argv)
         args.argv = argv
+        _CACHE[0] = not getattr(args, "no_cache", False)
         return args.func(args)
     except UsageError as err:
         print(f"jaxacrobot: error: {err}", file=sys.stderr)

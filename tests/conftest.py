@@ -5,6 +5,9 @@ import os
 os.environ.setdefault("MPLBACKEND", "Agg")
 # scipy's BLAS threads fight JAX's for the two cores; one BLAS thread is faster here.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# the suite compiles in memory only: the CLI's persistent compilation cache (jaxacrobot.cache)
+# would store its ~21,000 programs in the user's cache directory (tests/test_cli.py tests it)
+os.environ.setdefault("JAX_ENABLE_COMPILATION_CACHE", "false")
 # Two host devices, so sweeps in the suite shard over both CI cores (set before JAX starts).
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()

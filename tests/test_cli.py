@@ -73,3 +73,45 @@ def test_python_dash_m_and_help():
     assert out.returncode == 0 and "--model" in out.stdout
     bad = subprocess.run([sys.executable, "-m", "jaxacrobot", "info", "--model", "x"], capture_output=True, text=True)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+
+
+_TINY_MAP = """
+[model]
+preset = "spong"
+[controller]
+kind = "lqr"
+[grid]
+q1_deg = [-30, 30, 30]
+q2_deg = [-30, 30, 30]
+[criteria]
+horizon_s = 2.0
+"""
+
+
+def _roa(tmp_path, name, env, *flags):
+    out = tmp_path / name
+    run = subprocess.run([sys.executable, "-m", "jaxacrobot", "roa", str(tmp_path / "tiny.toml"), "--out", str(out),
+                          *flags], capture_output=True, text=True, env=env)
+    assert run.returncode == 0, run.stderr[-2000:]
+    doc = json.loads((out / "roa.json").read_text())
+    return doc["count"], doc["converged"]
+
+
+def test_the_command_keeps_its_programs_in_the_persistent_cache(tmp_path):
+    # the suite runs with JAX_ENABLE_COMPILATION_CACHE=false (conftest); a user's command does not
+    (tmp_path / "tiny.toml").write_text(_TINY_MAP)
+    env = {k: v for k, v in os.environ.items() if k not in ("JAX_ENABLE_COMPILATION_CACHE", "JAX_COMPILATION_CACHE_DIR")}
+    env["JAXACROBOT_CACHE_DIR"] = str(tmp_path / "cache")
+    xla = tmp_path / "cache" / "xla"
+    cold = _roa(tmp_path, "cold", env)
+    stored = sorted(p.name for p in xla.iterdir())
+    assert stored, "the first command stored no program"
+    warm = _roa(tmp_path, "warm", env)
+    assert warm == cold  # a loaded program computes what a compiled one does
+    assert sorted(p.name for p in xla.iterdir()) == stored  # nothing compiled again
+    # --no-cache neither reads nor writes it; the user's own JAX setting wins over ours
+    none = _roa(tmp_path, "none", {**env, "JAXACROBOT_CACHE_DIR": str(tmp_path / "other")}, "--no-cache")
+    assert none == cold and not (tmp_path / "other" / "xla").exists()
+    mine = _roa(tmp_path, "mine", {**env, "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "mine_xla")})
+    assert mine == cold and any((tmp_path / "mine_xla").iterdir())
+    assert sorted(p.name for p in xla.iterdir()) == stored

@@ -14,7 +14,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "jaxacrobot"
 
 # floor of each top-level part; a module may import its own part and any lower floor
 FLOORS = {
-    "spec": 0, "_pytree": 0, "_types": 0, "xla": 0, "__init__": 0, "__main__": 9,
+    "spec": 0, "_pytree": 0, "_types": 0, "xla": 0, "cache": 0, "__init__": 0, "__main__": 9,
     "model": 1,
     "sim": 2,
     "control": 3,
@@ -24,7 +24,7 @@ FLOORS = {
     "drivers": 7,
     "cli": 8,
 }
-GROUND = {"spec", "_pytree", "_types", "xla"}
+GROUND = {"spec", "_pytree", "_types", "xla", "cache"}
 RUNTIME_OK = {"runtime"}  # what runtime may import of the package: itself only
 
 
@@ -116,15 +116,22 @@ def _third_party(path: Path) -> set[str]:
 
 def test_no_package_imports_inside_functions_below_the_cli():
     """Function-local imports of the package hide an upward dependency or a cycle; only the
-    CLI (start-up speed) and the lazy top-level package keep them."""
+    CLI (start-up speed), the lazy top-level package and a lazy subpackage's ``__getattr__``
+    (loading its own modules on first access: ``jaxacrobot.drivers``) keep them."""
     bad = []
     for path in _modules():
         me = path.relative_to(PACKAGE).parts[0].removesuffix(".py")
         if me in ("cli", "__init__", "__main__"):
             continue
+        rel = path.relative_to(PACKAGE)
+        own = "jaxacrobot." + ".".join(rel.parts[:-1]) if rel.name == "__init__.py" else None
         tree = ast.parse(path.read_text())
         for fn in ast.walk(tree):
             if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                if fn.name == "__getattr__" and own and all(
+                        isinstance(n, ast.ImportFrom) and n.module == own
+                        for n in ast.walk(fn) if isinstance(n, (ast.Import, ast.ImportFrom))):
+                    continue
                 for node in ast.walk(fn):
                     if isinstance(node, ast.ImportFrom) and (node.level or (node.module or "").startswith("jaxacrobot")):
                         bad.append(f"{path.relative_to(PACKAGE)}:{node.lineno} {node.module}")

@@ -7,16 +7,46 @@ returns results; :mod:`.output` writes them all at once, :mod:`.figures` draws t
 * :mod:`.export`: ``jaxacrobot export`` (JAX designs -> runtime artifacts);
 * :mod:`.emulate`: ``jaxacrobot emulate`` (:class:`EmulatorSpec`, :func:`run_emulate`);
 * :mod:`.info`: ``jaxacrobot info``.
+
+Names are loaded on first access (``from jaxacrobot.drivers import run_roa`` imports only the
+``roa`` driver), so a command imports the drivers it runs and nothing else (the export driver
+alone pulls in python-control and scipy.signal).
 """
 
-from jaxacrobot.drivers.emulate import EmulatorSpec as EmulatorSpec
-from jaxacrobot.drivers.emulate import run_emulate as run_emulate
-from jaxacrobot.drivers.export import export_artifact as export_artifact
-from jaxacrobot.drivers.export import export_from_result as export_from_result
-from jaxacrobot.drivers.export import export_from_spec as export_from_spec
-from jaxacrobot.drivers.roa import RoaSpec as RoaSpec
-from jaxacrobot.drivers.roa import run_roa as run_roa
-from jaxacrobot.drivers.synth import SynthSpec as SynthSpec
-from jaxacrobot.drivers.synth import run_synth as run_synth
-from jaxacrobot.drivers.tune import TuneSpec as TuneSpec
-from jaxacrobot.drivers.tune import run_tune as run_tune
+#: name -> the driver module that defines it
+_NAMES = {
+    "EmulatorSpec": "emulate",
+    "run_emulate": "emulate",
+    "export_artifact": "export",
+    "export_from_result": "export",
+    "export_from_spec": "export",
+    "RoaSpec": "roa",
+    "run_roa": "roa",
+    "SynthSpec": "synth",
+    "run_synth": "synth",
+    "TuneSpec": "tune",
+    "run_tune": "tune",
+}
+
+__all__ = sorted(_NAMES)
+
+
+def __getattr__(name):
+    module = _NAMES.get(name)
+    if module == "emulate":
+        from jaxacrobot.drivers import emulate as m
+    elif module == "export":
+        from jaxacrobot.drivers import export as m
+    elif module == "roa":
+        from jaxacrobot.drivers import roa as m
+    elif module == "synth":
+        from jaxacrobot.drivers import synth as m
+    elif module == "tune":
+        from jaxacrobot.drivers import tune as m
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(m, name)
+
+
+def __dir__():
+    return sorted(list(globals()) + list(_NAMES))

@@ -30,7 +30,6 @@ from __future__ import annotations
 import math
 from typing import Any, Literal
 
-import control
 import numpy as np
 
 from jaxacrobot import __version__
@@ -52,6 +51,8 @@ def discretize_controller(A, B, C, D, dt: float, method: str = "zoh"):
     """``control.sample_system`` of ``(A, B, C, D)``; returns numpy ``(Ad, Bd, Cd, Dd)``."""
     if method not in ("zoh", "tustin"):
         raise ValueError(f"method: expected 'zoh' or 'tustin', got {method!r}")
+    import control  # python-control and scipy.signal load only when a controller is discretized
+
     sysc = control.ss(np.asarray(A, float), np.asarray(B, float), np.asarray(C, float), np.asarray(D, float))
     sysd = control.sample_system(sysc, dt, method=method)
     return (np.asarray(sysd.A), np.asarray(sysd.B), np.asarray(sysd.C), np.asarray(sysd.D))

@@ -47,6 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxacrobot import __version__, xla
+from jaxacrobot.cache import cache_dir
 from jaxacrobot.control.designs import LQR, Gains, Hinf, paper_lqr
 from jaxacrobot.drivers.roa import RoaSpec, setup
 from jaxacrobot.model.equilibria import SetPoint
@@ -127,15 +128,6 @@ def source_hash() -> str:
         h.update(str(path.relative_to(_PACKAGE)).encode())
         h.update(path.read_bytes())
     return h.hexdigest()[:16]
-
-
-def cache_dir() -> Path:
-    """Where jaxacrobot caches per-user data (``JAXACROBOT_CACHE_DIR`` moves it)."""
-    env = os.environ.get("JAXACROBOT_CACHE_DIR")
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "jaxacrobot"
 
 
 #: environment variables that set the BLAS thread count; the H-infinity fingerprint depends on it
