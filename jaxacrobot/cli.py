@@ -107,7 +107,9 @@ def _run_map(spec, out_dir, label: str, args) -> dict:
     bar = Progress(label, unit="initial conditions")
     try:
         with _usage_errors(ValueError):  # e.g. no stabilizing design at this set point
-            doc = run_roa(spec, progress=bar)
+            # without a bar to draw, the sweep runs without its progress callback: a program
+            # with host callbacks is never stored in the persistent compilation cache
+            doc = run_roa(spec, progress=bar if bar.enabled else None)
     finally:
         bar.close()
     doc["provenance"] = _provenance(args, hinf=doc["design"]["kind"] == "hinf")
