@@ -304,9 +304,8 @@ def surrogate_fidelity(r: Lookup) -> str:
 TUNER_METHODS = ("recommended", "recommended_no_gradient", "gradient", "random", "cmaes", "nelder_mead")
 
 
-def _grid_totals(config: Path) -> dict[str, int]:
-    """Points of each verification grid of a tuning config, times its set points (from the TOML)."""
-    doc = tomllib.loads(config.read_text())
+def _grid_totals(doc: dict) -> dict[str, int]:
+    """Points of each verification grid of a tuning config (its TOML table), times its set points."""
     verify = doc.get("verify", {})
     span = float(verify.get("span_deg", 180.0))
     q2 = float(verify.get("q2_span_deg", span))
@@ -323,7 +322,8 @@ def tuners(r: Lookup) -> str:
     rows = ["| problem (variables) | grid | " + " | ".join(f"`{m}`" for m in TUNER_METHODS) + " |",
             "| --- | --- |" + " --- |" * len(TUNER_METHODS)]
     for name, prob in d["problems"].items():
-        totals = _grid_totals(ROOT / prob["config"])
+        config = tomllib.loads((ROOT / prob["config"]).read_text())
+        totals = _grid_totals(config)
         command = f"python experiments/benchmarks/tuners.py --problem {name}"
         for grid in sorted(totals, key=lambda g: -float(g.removesuffix("deg"))):
             cells = []
@@ -338,7 +338,7 @@ def tuners(r: Lookup) -> str:
                 cells.append(f"**{cell}**" if m == prob.get("recommended") else cell)
             rows.append(f"| `{name}` ({prob['dims']}) | {grid.removesuffix('deg')}° / {totals[grid]} | "
                         + " | ".join(cells) + " |")
-        goal = tomllib.loads((ROOT / prob["config"]).read_text()).get("goal", {})
+        goal = config.get("goal", {})
         if goal.get("kind") == "minimize":  # the minimized variable of each reported design
             var, cells = goal["variable"], []
             for m in TUNER_METHODS:

@@ -215,9 +215,8 @@ def realize_batch(problem: Problem, thetas) -> RealizedBatch:
                          f"got shape {thetas.shape}")
     if len(problem.parts) > 1:
         rbs = [realize_batch(part, thetas) for part in problem.parts]
-        worst = lambda name: np.max(np.stack([getattr(r, name) for r in rbs]), axis=0)
-        return rbs[0]._replace(ok=np.all(np.stack([r.ok for r in rbs]), axis=0), gain_norm=worst("gain_norm"),
-                               violation=worst("violation"), robust=worst("robust"))
+        return rbs[0]._replace(ok=np.all(np.stack([r.ok for r in rbs]), axis=0), gain_norm=_largest(rbs, "gain_norm"),
+                               violation=_largest(rbs, "violation"), robust=_largest(rbs, "robust"))
     if problem.hinf:
         fn = _realize_fn(problem, False)
         outs = [jax.tree_util.tree_map(np.asarray, fn(th)) for th in thetas]
@@ -296,6 +295,11 @@ def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = 
                        np.asarray(robust, dtype=float))
 
 
+def _largest(results, name: str) -> np.ndarray:
+    """(D,) the largest ``name`` field of the set points' results, candidate by candidate."""
+    return np.max(np.stack([getattr(r, name) for r in results]), axis=0)
+
+
 def _summed_counts(problem: Problem, thetas, grid, criteria, dt, early_retirement, devices) -> ExactCounts:
     """:func:`exact_counts` of a problem of several set points: each part's, summed."""
     t0 = time.perf_counter()
@@ -305,10 +309,10 @@ def _summed_counts(problem: Problem, thetas, grid, criteria, dt, early_retiremen
                         _require=need) for part in problem.parts]
     feasible = np.all(np.stack([r.feasible for r in res]), axis=0)
     count = np.where(feasible, np.sum(np.stack([r.count for r in res]), axis=0), -1)
-    worst = lambda name: np.max(np.stack([getattr(r, name) for r in res]), axis=0)
     timing = {k: round(sum(r.timing_s[k] for r in res), 3) for k in ("synthesis", "certify", "sweep")}
     timing["total"] = round(time.perf_counter() - t0, 3)
-    return ExactCounts(count.astype(int), feasible, np.all(np.stack([r.ok for r in res]), axis=0), worst("gain_norm"),
+    return ExactCounts(count.astype(int), feasible, np.all(np.stack([r.ok for r in res]), axis=0),
+                       _largest(res, "gain_norm"),
                        res[0].values, np.stack([r.converged for r in res], axis=1),
                        np.all(np.stack([r.certified for r in res]), axis=0), sum(r.total for r in res), timing,
-                       worst("violation"), worst("robust"))
+                       _largest(res, "violation"), _largest(res, "robust"))
