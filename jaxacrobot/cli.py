@@ -37,6 +37,8 @@ class _Parser(argparse.ArgumentParser):
 
 #: whether this command keeps its compiled programs in the persistent cache (``--no-cache``: no)
 _CACHE = [True]
+#: the processes this command runs in (jaxacrobot.distributed.Cluster; None: this one alone)
+_CLUSTER = [None]
 
 
 def _setup_jax(sweep_options: bool = True, host_devices: bool = True) -> None:
@@ -57,6 +59,18 @@ def _setup_jax(sweep_options: bool = True, host_devices: bool = True) -> None:
         from jaxacrobot.cache import enable_compilation_cache
 
         enable_compilation_cache()
+    if _CLUSTER[0] is not None:  # before the first computation: every device of every process
+        from jaxacrobot.distributed import initialize
+
+        initialize(_CLUSTER[0])
+
+
+def _say(line: str) -> None:
+    """Print a command's result line (process 0 only, when several processes run it)."""
+    from jaxacrobot.distributed import is_writer
+
+    if is_writer():
+        print(line, flush=True)
 
 
 def _load(cls, path, overrides=()):
@@ -135,7 +149,7 @@ def _cmd_roa(args) -> int:
     spec = _load(RoaSpec, args.config, args.set)
     _prefetch_provenance()
     doc = _run_map(spec, args.out, f"roa {spec.name or args.config}", args)
-    print(_summary(doc))
+    _say(_summary(doc))
     return 0
 
 
@@ -222,14 +236,14 @@ def _cmd_tune(args) -> int:
             doc, files = run_method_tune(spec, *method)
         _write(out, files)
         m = doc["method"]
-        print(f"tune {args.config}: {m['name']} (seed {m['seed']}, {m['wall_s']:.1f} s of {m['budget_s']:g} s, "
+        _say(f"tune {args.config}: {m['name']} (seed {m['seed']}, {m['wall_s']:.1f} s of {m['budget_s']:g} s, "
               f"{m['simulations']} simulations): exact count {doc['count'] or 'none found'} -> {args.out}")
         return 0
     _prefetch_provenance()
     with _usage_errors(ValueError):
         doc = run_tune(spec, out, provenance=_provenance(args, hinf=spec.controller.kind == "hinf"))
     before, after = doc.get("count_before"), doc.get("count_after")
-    print(f"tune {args.config}: exact count {before} -> {after} of {doc.get('total')} -> {args.out}")
+    _say(f"tune {args.config}: exact count {before} -> {after} of {doc.get('total')} -> {args.out}")
     return 0
 
 
@@ -241,11 +255,11 @@ def _cmd_synth(args) -> int:
     spec = _load(SynthSpec, args.config, args.set)
     _prefetch_provenance()
     with _usage_errors(ValueError):
-        summary, files = run_synth(spec, log=lambda s: print(s, flush=True),
+        summary, files = run_synth(spec, log=_say,
                                    progress_factory=lambda label: Progress(label, unit="initial conditions"),
                                    provenance=_provenance(args, hinf=True))
     _write(args.out, files)
-    print(f"synth {spec.name or args.config}: gamma {summary['gamma']:.4g}, {len(summary['maps'])} maps -> {args.out}")
+    _say(f"synth {spec.name or args.config}: gamma {summary['gamma']:.4g}, {len(summary['maps'])} maps -> {args.out}")
     return 0
 
 
@@ -272,7 +286,7 @@ def _cmd_reproduce(args) -> int:
     rows = []
     for stem, spec in specs:
         doc = _run_map(spec, Path(args.out) / stem, f"reproduce {stem}", args)
-        print(_summary(doc), flush=True)
+        _say(_summary(doc))
         rows.append({"config": stem, "count": doc["count"], "total": doc["total"], "sweep_s": doc["sweep_s"]})
     _write(args.out, {"summary.json": json_bytes(rows)})
     return 0
@@ -362,6 +376,15 @@ def _build_parser() -> argparse.ArgumentParser:
                        help="override any config key, e.g. --set model.r=0.7 --set controller.R=0.5 (repeatable)")
         return with_cache(p)
 
+    def with_processes(p):
+        g = p.add_argument_group("several processes (jax.distributed; docs/scaling.md)")
+        g.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                       help="process 0's address and a free port; every process names the same")
+        g.add_argument("--num-processes", type=int, default=None, metavar="N", help="processes that run this command")
+        g.add_argument("--process-id", type=int, default=None, metavar="I",
+                       help="this process, 0..N-1 (process 0 writes --out)")
+        return p
+
     def with_cache(p):
         p.add_argument("--no-cache", action="store_true",
                        help="compile every program afresh (skip the persistent compilation cache)")
@@ -373,7 +396,7 @@ def _build_parser() -> argparse.ArgumentParser:
     info.add_argument("--json", action="store_true", help="print JSON instead of text")
     info.set_defaults(func=_cmd_info)
 
-    roa = with_set(sub.add_parser("roa", help="region-of-attraction map of one config"))
+    roa = with_processes(with_set(sub.add_parser("roa", help="region-of-attraction map of one config")))
     roa.add_argument("config", help="experiment config (TOML)")
     roa.add_argument("--out", required=True, help="output directory: roa.json, roa.png, config.toml")
     roa.set_defaults(func=_cmd_roa)
@@ -390,7 +413,8 @@ def _build_parser() -> argparse.ArgumentParser:
     syn.add_argument("--out", required=True, help="output directory: controller.json, Bode plots, maps/, summary")
     syn.set_defaults(func=_cmd_synth)
 
-    tn = with_set(sub.add_parser("tune", help="gradient-based tuning of a design, verified by exact ROA counts"))
+    tn = with_processes(with_set(sub.add_parser("tune", help="gradient-based tuning of a design, verified by exact "
+                                                             "ROA counts")))
     tn.add_argument("config", help="tuning config (TOML), e.g. experiments/configs/tune_lqr_spong.toml")
     tn.add_argument("--out", required=True, help="output directory: result.json, history.csv, figures")
     tn.add_argument("--method", default=None,
@@ -405,7 +429,8 @@ def _build_parser() -> argparse.ArgumentParser:
                     help="compute it in this process instead of the cache (no compilation cache either)")
     fp.set_defaults(func=_cmd_fingerprint)
 
-    rep = with_cache(sub.add_parser("reproduce", help="every paper ROA map (Figs. 2, 3 and the r = 3/4 m LQR)"))
+    rep = with_processes(with_cache(sub.add_parser("reproduce", help="every paper ROA map (Figs. 2, 3 and the "
+                                                                     "r = 3/4 m LQR)")))
     rep.add_argument("--out", required=True, help="output directory, one folder per config")
     rep.add_argument("--configs", default=None, help="folder of the paper configs (default: experiments/configs)")
     rep.set_defaults(func=_cmd_reproduce)
@@ -445,6 +470,12 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
         args.argv = argv
         _CACHE[0] = not getattr(args, "no_cache", False)
+        _CLUSTER[0] = None
+        if hasattr(args, "coordinator"):  # the commands that can span processes
+            from jaxacrobot.distributed import resolve
+
+            with _usage_errors(ValueError):
+                _CLUSTER[0] = resolve(args.coordinator, args.num_processes, args.process_id)
         return args.func(args)
     except UsageError as err:
         print(f"jaxacrobot: error: {err}", file=sys.stderr)

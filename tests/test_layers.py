@@ -14,7 +14,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "jaxacrobot"
 
 # floor of each top-level part; a module may import its own part and any lower floor
 FLOORS = {
-    "spec": 0, "_pytree": 0, "_types": 0, "xla": 0, "cache": 0, "__init__": 0, "__main__": 9,
+    "spec": 0, "_pytree": 0, "_types": 0, "xla": 0, "cache": 0, "distributed": 0, "__init__": 0, "__main__": 9,
     "model": 1,
     "sim": 2,
     "control": 3,
@@ -24,7 +24,7 @@ FLOORS = {
     "drivers": 7,
     "cli": 8,
 }
-GROUND = {"spec", "_pytree", "_types", "xla", "cache"}
+GROUND = {"spec", "_pytree", "_types", "xla", "cache", "distributed"}
 RUNTIME_OK = {"runtime"}  # what runtime may import of the package: itself only
 
 

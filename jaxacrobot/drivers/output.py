@@ -11,6 +11,8 @@ import time
 from pathlib import Path
 from typing import Callable, Union
 
+from jaxacrobot.distributed import is_writer
+
 __all__ = ["write_outputs", "json_bytes", "Progress"]
 
 #: A file's content: bytes, or a function that writes the file at the path it is given.
@@ -28,7 +30,8 @@ def write_outputs(out_dir, files: dict[str, Content]) -> None:
     Every file is written into a temporary folder beside ``out_dir`` first (names may contain
     sub-folders, ``maps/q45/roa.json``); only when all of them succeeded are they moved into
     place: a new ``out_dir`` by one rename, an existing one file by file (files of the folder
-    that are not written stay). A failure leaves ``out_dir`` as it was.
+    that are not written stay). A failure leaves ``out_dir`` as it was. When several processes
+    run the command (:mod:`jaxacrobot.distributed`), only process 0 writes; the others return.
 
     Raises:
         ValueError: ``out_dir`` exists and is not a directory.
@@ -36,6 +39,8 @@ def write_outputs(out_dir, files: dict[str, Content]) -> None:
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out: {out} exists and is not a directory")
+    if not is_writer():
+        return
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:

@@ -61,6 +61,7 @@ import json
 import math
 import os
 import shutil
+import tempfile
 import time
 from pathlib import Path
 
@@ -72,6 +73,7 @@ from jaxacrobot.control.controllers import LinearController, closed_loop, to_dic
 from jaxacrobot.control.designs import Design, Hinf, OutputFeedback, ScheduledGains
 from jaxacrobot.control.robust import corner_scales, robust_abscissae
 from jaxacrobot.control.weights import Weights
+from jaxacrobot.distributed import is_writer, process_count, process_index
 from jaxacrobot.drivers import figures
 from jaxacrobot.drivers.output import Progress, json_bytes, write_outputs
 from jaxacrobot.drivers.roa import model_document
@@ -568,6 +570,13 @@ def run_tune(spec: TuneSpec, out_dir, *, resume: bool = True, progress: bool | N
     out = Path(out_dir)
     key = config_key(spec)
     work = out.parent / f".{out.name}.partial-{key[:12]}"
+    if process_count() > 1:
+        # every process must run the same computations in the same order (their sweeps exchange
+        # results), so none resumes from checkpoints another may not see; process 0 keeps its
+        # work folder where a single process does, the others a private one they remove
+        resume = False
+        if not is_writer():
+            work = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-{key[:12]}-p{process_index()}-"))
     if not resume and work.exists():
         shutil.rmtree(work)
     work.mkdir(parents=True, exist_ok=True)

@@ -61,6 +61,7 @@ from typing import Callable
 import jax
 import numpy as np
 
+from jaxacrobot.distributed import process_count
 from jaxacrobot.roa.grid import GridSpec
 from jaxacrobot.roa.population import _ran as _population_ran
 from jaxacrobot.roa.sweep import _ran as _sweep_ran
@@ -125,6 +126,17 @@ def compile_seconds(t0: float, t1: float) -> float:
     return total
 
 
+def _agree(value: float) -> float:
+    """``value`` as process 0 has it. Under ``jax.distributed`` every process runs the same
+    method and exchanges results in every count, so each decision that rests on a clock (a
+    budget's stop, the global phase's end) must come out alike everywhere."""
+    if process_count() == 1:
+        return value
+    from jax.experimental import multihost_utils
+
+    return float(multihost_utils.broadcast_one_to_all(np.float64(value)))
+
+
 class Budget:
     """A run's wall-clock budget and what it paid for.
 
@@ -145,12 +157,17 @@ class Budget:
                        "candidates": 0, "infeasible": 0}
 
     def elapsed(self) -> float:
-        return time.perf_counter() - self.t0
+        """Seconds since the run started (process 0's clock when several processes run it)."""
+        return float(_agree(time.perf_counter() - self.t0))
+
+    def fits(self, seconds: float) -> bool:
+        """Whether ``seconds`` more fit the budget (process 0 decides for every process)."""
+        return bool(_agree(float(time.perf_counter() - self.t0 + seconds <= self.seconds)))
 
     def allows(self, kind) -> bool:
         """Whether an evaluation of ``kind`` fits: the elapsed time plus the last one of that kind,
         less its compilation (the first of a kind may start at any time before the end)."""
-        return self.elapsed() + self._last.get(kind, 0.0) <= self.seconds
+        return self.fits(self._last.get(kind, 0.0))
 
     def spent(self, kind, t_start: float) -> None:
         """Record an evaluation of ``kind`` that started at ``t_start`` (``time.perf_counter``)."""
@@ -389,7 +406,7 @@ def _gradient(run: _Run, spec: OptimizerSpec) -> tuple:
     last = [0.0]
 
     def stop(_k):
-        return not run.budget.elapsed() + last[0] <= run.budget.seconds
+        return not run.budget.fits(last[0])
 
     def progress(_k, _n, row):
         t1 = time.perf_counter()  # the iteration's time without its compilation
