@@ -9,7 +9,7 @@ evaluation and the four tuning runs dominate); not part of CI, which only checks
 committed results are current and that the tables equal them (tests/test_results.py).
 
     python experiments/make_results.py              # everything
-    python experiments/make_results.py --only roa   # one stage: roa, synth, surrogate, tune, tables
+    python experiments/make_results.py --only roa   # one stage: roa, synth, surrogate, tune, volume, tables
     python experiments/make_results.py --only tune --config tune_hinf_cutoffs   # one config of a stage
 """
 
@@ -34,6 +34,7 @@ KEEP = {
     "synth": ("summary.json", "summary.md", "controller.json", "counts.png", "responses.png", "bode_weights.png",
               "bode_closed_loop.png"),
     "tune": ("result.json",),
+    "volume": ("volume.json", "volume_slices.png", "volume_history.png"),
 }
 
 
@@ -44,6 +45,10 @@ def roa_configs() -> list[Path]:
 #: the tuning runs whose results are committed (the other tuning configs are problems of the
 #: tuner benchmark, experiments/benchmarks/tuners.py, which records its own summary)
 TUNE_RESULTS = ("codesign_wheel", "tune_hinf_cutoffs", "tune_lqr_spong", "tune_lqr_wheel")
+
+
+def volume_configs() -> list[Path]:
+    return sorted(CONFIGS.glob("volume_*.toml"))
 
 
 def tune_configs() -> list[Path]:
@@ -66,12 +71,12 @@ def run(stage: str, config: Path, dest: Path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", choices=("roa", "synth", "surrogate", "tune", "tables"), action="append",
+    ap.add_argument("--only", choices=("roa", "synth", "surrogate", "tune", "volume", "tables"), action="append",
                     help="run only these stages (repeatable)")
     ap.add_argument("--config", action="append", metavar="NAME",
-                    help="of the roa and tune stages, run only these configs (file stem, repeatable)")
+                    help="of the roa, tune and volume stages, run only these configs (file stem, repeatable)")
     args = ap.parse_args(argv)
-    known = {p.stem for p in roa_configs() + tune_configs()}
+    known = {p.stem for p in roa_configs() + tune_configs() + volume_configs()}
     bad = sorted(set(args.config or ()) - known)
     if bad:
         ap.error(f"--config: unknown config {bad[0]!r} (known: {', '.join(sorted(known))})")
@@ -79,7 +84,7 @@ def main(argv=None) -> int:
     def chosen(cfgs: list[Path]) -> list[Path]:
         return [c for c in cfgs if not args.config or c.stem in args.config]
 
-    stages = args.only or ["roa", "synth", "surrogate", "tune", "tables"]
+    stages = args.only or ["roa", "synth", "surrogate", "tune", "volume", "tables"]
     if "roa" in stages:
         for cfg in chosen(roa_configs()):
             run("roa", cfg, RESULTS / "roa" / cfg.stem)
@@ -92,6 +97,9 @@ def main(argv=None) -> int:
     if "tune" in stages:
         for cfg in chosen(tune_configs()):
             run("tune", cfg, RESULTS / cfg.stem)
+    if "volume" in stages:
+        for cfg in chosen(volume_configs()):
+            run("volume", cfg, RESULTS / "volume" / cfg.stem)
     if "tables" in stages:
         import results_tables
 

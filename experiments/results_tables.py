@@ -72,6 +72,13 @@ class Lookup:
         rows = {r["case"]: r for r in self.doc("hinf_robot/summary.json")["maps"]}
         return rows[case]
 
+    def volume(self, config: str) -> dict:
+        """``volume/CONFIG/volume.json`` (its hits recorded as the count of its samples)."""
+        rel = f"volume/{config}/volume.json"
+        d = self.doc(rel)
+        self._add(config, f"jaxacrobot volume experiments/configs/{config}.toml", d["hits"], d["samples"], rel)
+        return d
+
     def tune(self, name: str, design: str, grid: str) -> str:
         """A design's exact count in ``NAME/result.json`` on a verification grid: ``count / total``
         (with the fragile cells' range, ``count [lo–hi] / total``, where the result has one)."""
@@ -351,6 +358,42 @@ def tuners(r: Lookup) -> str:
 
 
 #: name -> (file, renderer)
+def _span(pair, unit: str) -> str:
+    lo, hi = pair
+    return f"±{hi:g} {unit}" if lo == -hi else f"[{lo:g}, {hi:g}] {unit}"
+
+
+def volumes(r: Lookup) -> str:
+    """Basin volume fractions of the volume configs (jaxacrobot volume), with their intervals."""
+    rows = ["| config | loop | box (offsets from the set point) | samples | volume fraction [95 % interval] "
+            "| proven inner set | zero-velocity slice |",
+            "| --- | --- | --- | --- | --- | --- | --- |"]
+    for cfg in sorted(p.stem for p in (ROOT / "experiments" / "configs").glob("volume_*.toml")):
+        d = r.volume(cfg)
+        b = d["box"]
+        box = ", ".join([f"q1 {_span(b['q1_deg'], 'deg')}", f"q2 {_span(b['q2_deg'], 'deg')}",
+                         f"q1dot {_span(b['q1dot_rad_s'], 'rad/s')}", f"q2dot {_span(b['q2dot_rad_s'], 'rad/s')}"]
+                        + [f"{k} {_span(b[f], unit)}" for f, k, unit in (("tau2_Nm", "tau2", "N m"), ("P1_Pa", "P1", "Pa"),
+                                                                           ("P2_Pa", "P2", "Pa")) if f in b])
+        if d["model"].get("actuator") is not None:
+            loop = f"robot at {d['set_point_deg'][0]:.0f} deg, {d['plant']['fidelity']} plant, {d['design']['kind']}"
+        else:
+            loop = "Spong, Spong's LQR" if d["model"].get("r", 0.0) == 0 else f"wheeled r = {d['model']['r']:g} m"
+        lo, hi = d["ci95"]
+        sl = d.get("slices")
+        zero = "—"
+        if sl is not None and 0.0 in sl["velocities_rad_s"]:
+            i = sl["velocities_rad_s"].index(0.0)
+            n = len(sl["q1_offsets_deg"]) * len(sl["q2_offsets_deg"])
+            zero = f"{sl['counts'][i][i]} / {n}"
+        c = d.get("certified")
+        proven = "—" if c is None else (f"{c['fraction']:.2e}" + ("" if c["exact"] else
+                                        f" [{c['ci95'][0]:.2e}, {c['ci95'][1]:.2e}]"))
+        rows.append(f"| `{cfg}` | {loop} | {box} | {d['samples']} | {d['fraction']:.4f} [{lo:.4f}, {hi:.4f}] "
+                    f"| {proven} | {zero} |")
+    return "\n".join(rows)
+
+
 TABLES: dict[str, tuple[str, Callable[[Lookup], str]]] = {
     "paper_maps": ("README.md", paper_maps),
     "robot_lqr": ("README.md", robot_lqr),
@@ -364,6 +407,7 @@ TABLES: dict[str, tuple[str, Callable[[Lookup], str]]] = {
     "tune_hinf_cutoffs": ("docs/tune.md", tune_hinf),
     "surrogate_fidelity": ("docs/tune.md", surrogate_fidelity),
     "tuners": ("README.md", tuners),
+    "volumes": ("README.md", volumes),
 }
 
 _BLOCK = re.compile(r"(<!-- results: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(\n<!-- /results -->)", re.S)

@@ -142,14 +142,60 @@ def _summary(doc: dict) -> str:
             f"({doc['sweep_s']:.2f} s sweep, {doc['devices']} device(s))")
 
 
+def _velocity_overrides(text: str | None) -> list[str]:
+    """``--velocity Q1DOT,Q2DOT`` (rad/s) as ``grid.*`` overrides."""
+    if text is None:
+        return []
+    import math
+
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) != 2 or not all(math.isfinite(x) for x in v):
+        raise UsageError(f"--velocity: expected Q1DOT,Q2DOT in rad/s (e.g. 1.0,0), got {text!r}")
+    return [f"grid.q1dot_rad_s={v[0]!r}", f"grid.q2dot_rad_s={v[1]!r}"]
+
+
 def _cmd_roa(args) -> int:
+    overrides = list(args.set or ()) + _velocity_overrides(args.velocity)
     _setup_jax()
     from jaxacrobot.drivers.roa import RoaSpec
 
-    spec = _load(RoaSpec, args.config, args.set)
+    spec = _load(RoaSpec, args.config, overrides)
     _prefetch_provenance()
     doc = _run_map(spec, args.out, f"roa {spec.name or args.config}", args)
     _say(_summary(doc))
+    return 0
+
+
+def _cmd_volume(args) -> int:
+    overrides = list(args.set or ())
+    if args.samples is not None:
+        overrides.append(f"volume.samples={args.samples}")
+    _setup_jax()
+    from jaxacrobot.drivers import figures
+    from jaxacrobot.drivers.output import Progress, json_bytes
+    from jaxacrobot.drivers.volume import VolumeSpec, run_volume
+    from jaxacrobot.spec import dump, to_toml
+
+    spec = _load(VolumeSpec, args.config, overrides)
+    _prefetch_provenance()
+    bar = Progress(f"volume {spec.name or args.config}", unit="samples")
+    try:
+        with _usage_errors(ValueError):
+            doc = run_volume(spec, progress=bar if bar.enabled else None)
+    finally:
+        bar.close()
+    doc["provenance"] = _provenance(args, hinf=doc["design"]["kind"] == "hinf")
+    files = {"volume.json": json_bytes(doc), "volume_history.png": lambda path: figures.plot_volume_history(doc, path),
+             "config.toml": to_toml(dump(spec)).encode()}
+    if doc["slices"] is not None:
+        files["volume_slices.png"] = lambda path: figures.plot_volume_slices(doc, path)
+    _write(args.out, files)
+    lo, hi = doc["ci95"]
+    _say(f"{doc['name'] or 'volume'}: fraction {doc['fraction']:.4f} [{lo:.4f}, {hi:.4f}] (95 %) of the box, "
+         f"{doc['samples']} samples ({doc['elapsed_s']:.1f} s)")
     return 0
 
 
@@ -399,7 +445,16 @@ def _build_parser() -> argparse.ArgumentParser:
     roa = with_processes(with_set(sub.add_parser("roa", help="region-of-attraction map of one config")))
     roa.add_argument("config", help="experiment config (TOML)")
     roa.add_argument("--out", required=True, help="output directory: roa.json, roa.png, config.toml")
+    roa.add_argument("--velocity", default=None, metavar="Q1DOT,Q2DOT",
+                     help="every run's initial velocities, rad/s (default: the config's, zero)")
     roa.set_defaults(func=_cmd_roa)
+
+    vol = with_processes(with_set(sub.add_parser("volume", help="basin volume of a box of initial states "
+                                                                "(velocities too), with a 95%% interval")))
+    vol.add_argument("config", help="ROA config with a [volume] table, e.g. experiments/configs/volume_spong.toml")
+    vol.add_argument("--out", required=True, help="output directory: volume.json, figures, config.toml")
+    vol.add_argument("--samples", type=int, default=None, help="initial states in all (default: the config's)")
+    vol.set_defaults(func=_cmd_volume)
 
     resp = with_set(sub.add_parser("response", help="Fig. 9-style time response of a config's closed loop to a push"))
     resp.add_argument("config", help="experiment config (TOML), as for roa")

@@ -184,3 +184,22 @@ def test_two_processes_run_one_budgeted_tuner(tmp_path):
     assert doc["method"]["name"] == "random" and doc["method"]["simulations"] > 0
     assert doc["count"] is not None
     assert not (tmp_path / "p1").exists()
+
+
+def test_two_processes_estimate_the_one_process_volume(tmp_path):
+    cfg = str(CONFIGS / "volume_spong.toml")
+    small = ["--samples", "1024", "--set", "volume.replicates=8", "--set", "volume.slice_points=4"]
+    one = subprocess.run([sys.executable, "-m", "jaxacrobot", "volume", cfg, "--out", str(tmp_path / "one"), *small],
+                         capture_output=True, text=True, env=_env(2), timeout=900)
+    assert one.returncode == 0, one.stderr[-3000:]
+    port = _free_port()
+    runs = _together([[sys.executable, "-m", "jaxacrobot", "volume", cfg, "--out", str(tmp_path / f"p{i}"), *small,
+                       *_flags(port, 2, i)] for i in range(2)])
+    for r in runs:
+        assert r.returncode == 0, r.stderr[-3000:]
+    ref = json.loads((tmp_path / "one" / "volume.json").read_text())
+    got = json.loads((tmp_path / "p0" / "volume.json").read_text())
+    for key in ("fraction", "ci95", "replicate_fractions", "hits", "history", "certified_early"):
+        assert got[key] == ref[key], key
+    assert got["slices"]["converged"] == ref["slices"]["converged"]
+    assert not (tmp_path / "p1").exists()

@@ -4,6 +4,7 @@ returns results; :mod:`.output` writes them all at once, :mod:`.figures` draws t
 * :mod:`.roa`: ``jaxacrobot roa`` / ``response`` (:class:`RoaSpec`, :func:`run_roa`);
 * :mod:`.synth`: ``jaxacrobot synth`` (:class:`SynthSpec`, :func:`run_synth`);
 * :mod:`.tune`: ``jaxacrobot tune`` (:class:`TuneSpec`, :func:`run_tune`);
+* :mod:`.volume`: ``jaxacrobot volume`` (:class:`VolumeSpec`, :func:`run_volume`);
 * :mod:`.export`: ``jaxacrobot export`` (JAX designs -> runtime artifacts);
 * :mod:`.emulate`: ``jaxacrobot emulate`` (:class:`EmulatorSpec`, :func:`run_emulate`);
 * :mod:`.info`: ``jaxacrobot info``.
@@ -26,6 +27,8 @@ _NAMES = {
     "run_synth": "synth",
     "TuneSpec": "tune",
     "run_tune": "tune",
+    "VolumeSpec": "volume",
+    "run_volume": "volume",
 }
 
 __all__ = sorted(_NAMES)
@@ -43,6 +46,8 @@ def __getattr__(name):
         from jaxacrobot.drivers import synth as m
     elif module == "tune":
         from jaxacrobot.drivers import tune as m
+    elif module == "volume":
+        from jaxacrobot.drivers import volume as m
     else:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
     return getattr(m, name)

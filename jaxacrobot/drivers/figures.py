@@ -12,7 +12,7 @@ from jaxacrobot.control.designs import HinfSynthesis
 from jaxacrobot.control.hinf import frequency_response, lower_lft
 
 __all__ = ["plot_map", "plot_response", "plot_responses", "plot_history", "plot_counts", "bode_weights",
-           "bode_closed_loop", "closed_loop_curves"]
+           "bode_closed_loop", "closed_loop_curves", "plot_volume_slices", "plot_volume_history"]
 
 
 def _pyplot():
@@ -287,5 +287,74 @@ def plot_responses(docs: list[tuple[str, dict]], path) -> None:
     axes[2][0].set_ylabel("tau2 (N m)")
     fig.suptitle(f"Push q1dot = {docs[0][1]['push_q1dot_rad_s']:g} rad/s (cf. paper Fig. 9)", fontsize=9)
     fig.tight_layout()
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+
+
+def plot_volume_slices(doc: dict, path) -> None:
+    """The (q1, q2) slices of a ``volume.json`` at fixed velocities: one panel per (q1dot, q2dot)."""
+    plt = _pyplot()
+    sl = doc["slices"]
+    v = sl["velocities_rad_s"]
+    d1, d2 = np.asarray(sl["q1_offsets_deg"]), np.asarray(sl["q2_offsets_deg"])
+    conv = np.asarray(sl["converged"], dtype=bool)
+    q1s, q2s = doc["set_point_deg"]
+    cert = doc.get("certified")
+    n = len(v)
+    fig, axes = plt.subplots(n, n, figsize=(2.6 * n, 2.5 * n), sharex=True, sharey=True, squeeze=False)
+    for i in range(n):
+        for j in range(n):
+            ax = axes[i][j]
+            ax.pcolormesh(q1s + d1, q2s + d2, conv[i, j].T.astype(float), cmap="Greys", vmin=0, vmax=1.6,
+                          shading="nearest")
+            ax.plot([q1s], [q2s], "kD", ms=3)
+            if cert is not None and cert["level"] > 0:
+                _certified_outline(ax, cert, q1s, q2s, d1, d2, (v[i], v[j]))
+            ax.set_title(f"q1dot {v[i]:g}, q2dot {v[j]:g} rad/s: {int(conv[i, j].sum())}/{conv[i, j].size}",
+                         fontsize=7)
+            if i == n - 1:
+                ax.set_xlabel("q1 (deg)", fontsize=8)
+            if j == 0:
+                ax.set_ylabel("q2 (deg)", fontsize=8)
+            ax.tick_params(labelsize=7)
+    lo, hi = doc["ci95"]
+    if cert is not None:
+        fig.text(0.5, 0.005, f"red: the proven set's section (certified fraction of the box {cert['fraction']:.2e})",
+                 ha="center", fontsize=8, color="tab:red")
+    fig.suptitle(f"{doc['name'] or 'basin'}: converged cells (grey) of (q1, q2) slices at fixed velocities\n"
+                 f"volume fraction of the box {doc['fraction']:.4f} [{lo:.4f}, {hi:.4f}] (95 %)", fontsize=9)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+
+def _certified_outline(ax, cert: dict, q1s: float, q2s: float, d1, d2, velocities) -> None:
+    """The proven set's section at fixed velocities (other varied states at their set point)."""
+    S, center, c = np.asarray(cert["S"]), np.asarray(cert["center"]), cert["level"]
+    states = cert["states"]
+    a = np.radians(np.linspace(d1[0], d1[-1], 241))
+    b = np.radians(np.linspace(d2[0], d2[-1], 241))
+    A, B = np.meshgrid(a, b, indexing="ij")
+    y = np.zeros(A.shape + (len(states),))
+    y[..., states.index("q1")], y[..., states.index("q2")] = A, B
+    y[..., states.index("q1dot")], y[..., states.index("q2dot")] = velocities
+    r = y - center
+    V = np.einsum("...i,ij,...j->...", r, S, r)
+    if V.min() <= c:
+        ax.contour(q1s + np.degrees(A), q2s + np.degrees(B), V, levels=[c], colors="tab:red", linewidths=0.9)
+
+
+def plot_volume_history(doc: dict, path) -> None:
+    """A ``volume.json``'s estimate and 95 % interval against the number of samples."""
+    plt = _pyplot()
+    h = np.asarray(doc["history"], dtype=float)
+    fig, ax = plt.subplots(figsize=(5.6, 3.6))
+    ax.fill_between(h[:, 0], h[:, 2], h[:, 3], color="tab:blue", alpha=0.25, label="95 % interval")
+    ax.plot(h[:, 0], h[:, 1], "o-", ms=3, color="tab:blue", label="estimate")
+    ax.set_xscale("log")
+    ax.set_xlabel("samples")
+    ax.set_ylabel("volume fraction of the box")
+    ax.set_title(f"{doc['name'] or 'basin'}: {doc['replicates']} scrambled Sobol' replicates", fontsize=9)
+    ax.grid(True, lw=0.3, alpha=0.5)
+    ax.legend(fontsize=8)
     fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)

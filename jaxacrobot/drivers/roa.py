@@ -57,7 +57,7 @@ from jaxacrobot.roa.sweep import Criteria, SimOptions, compile_ahead, sweep
 from jaxacrobot.sim.integrate import whole_steps
 from jaxacrobot.spec import FieldError, dump
 
-__all__ = ["RoaSpec", "Setup", "setup", "run_roa", "response_document", "model_document", "design_document"]
+__all__ = ["RoaSpec", "Setup", "setup", "Reference", "reference", "run_roa", "response_document", "model_document", "design_document"]
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -147,6 +147,33 @@ def setup(spec: RoaSpec, controller: Controller | None = None) -> Setup:
     return Setup(plant, controller, np.asarray(x_eq), synthesis)
 
 
+class Reference(NamedTuple):
+    """What a sweep of the experiment measures against: the closed loop's rest point, whether
+    the criteria use it, the early-retirement certificate and the criteria's ``q1*``."""
+
+    rest: dict
+    use_rest: bool
+    certificate: object
+    q1_star: float | None
+
+
+def reference(spec: RoaSpec, s: Setup) -> Reference:
+    """The rest point, the certificate (with ``sim.early_retirement``) and the criteria's ``q1*``.
+
+    ``criteria.reference = "rest"`` measures against the closed loop's stable rest point, and
+    against the set point when there is none (recorded as ``reference_used``); a neutral mode (the
+    pneumatic plant's conserved air mass) counts as stable.
+    """
+    rest = rest_point(s.plant, s.controller, s.x_eq)
+    use_rest = spec.criteria.reference == "rest" and rest["found"] and rest["max_real_eig"] < 1e-8
+    xi_ref = np.asarray(rest["xi"]) if use_rest else None
+    cert = None
+    if spec.sim.early_retirement:
+        cert = certify(s.plant, s.controller, s.x_eq, dt=spec.sim.dt, tolerance_deg=spec.criteria.tolerance_deg,
+                       xi_eq=xi_ref)
+    return Reference(rest, use_rest, cert, None if xi_ref is None else float(xi_ref[0]))
+
+
 def model_document(p: AcrobotParams) -> dict:
     """The model's fields as written in result files (the actuator as a nested table)."""
     return dump(p)
@@ -181,16 +208,8 @@ def run_roa(spec: RoaSpec, *, progress=None, controller: Controller | None = Non
     if spec.sim.fragility_rad > 0:  # the reruns' program (twice the initial conditions)
         compile_ahead(plant, ctrl, np.concatenate([grid.x0, grid.x0]), dt=spec.sim.dt, criteria=criteria,
                       devices=devices, progress=progress is not None)
-    rest = rest_point(plant, ctrl, x_eq)
-    # criteria.reference = "rest": measure against the closed loop's stable rest point; when
-    # there is none, against the set point (recorded as reference_used)
-    # (a neutral mode, the pneumatic plant's conserved air mass, counts as stable)
-    use_rest = criteria.reference == "rest" and rest["found"] and rest["max_real_eig"] < 1e-8
-    xi_ref = np.asarray(rest["xi"]) if use_rest else None
-    cert = None
-    if spec.sim.early_retirement:
-        cert = certify(plant, ctrl, x_eq, dt=spec.sim.dt, tolerance_deg=criteria.tolerance_deg, xi_eq=xi_ref)
-    q1_star = None if xi_ref is None else float(xi_ref[0])
+    ref = reference(spec, s)
+    rest, use_rest, cert, q1_star = ref.rest, ref.use_rest, ref.certificate, ref.q1_star
     delta = spec.sim.fragility_rad
     n = grid.x0.shape[0]
     share = 3 if delta > 0 else 1  # the fragility check sweeps twice as many runs again
@@ -214,6 +233,7 @@ def run_roa(spec: RoaSpec, *, progress=None, controller: Controller | None = Non
         "decided_s": np.round(res.decided_s.reshape(grid.shape), 6).tolist(),
         "count": int(conv.sum()),
         "total": int(conv.size),
+        "velocities_rad_s": list(spec.grid.velocities),
         "fragile": None if frag is None else frag.fragile.reshape(grid.shape).astype(int).tolist(),
         "fragile_count": None if frag is None else int(frag.fragile.sum()),
         "count_range": None if frag is None else list(count_range(res.converged, frag.fragile)),

@@ -1,5 +1,5 @@
 """Region-of-attraction maps: grids, criteria, the sharded sweep (of one design or a population),
-certificates, rest points, responses."""
+certificates, rest points, responses, basin volumes."""
 
 from jaxacrobot.roa.certificate import Certificate as Certificate
 from jaxacrobot.roa.certificate import certify as certify
@@ -21,3 +21,7 @@ from jaxacrobot.roa.sweep import SimOptions as SimOptions
 from jaxacrobot.roa.sweep import SweepResult as SweepResult
 from jaxacrobot.roa.sweep import compile_ahead as compile_ahead
 from jaxacrobot.roa.sweep import sweep as sweep
+from jaxacrobot.roa.volume import VolumeBox as VolumeBox
+from jaxacrobot.roa.volume import VolumeResult as VolumeResult
+from jaxacrobot.roa.volume import velocity_slices as velocity_slices
+from jaxacrobot.roa.volume import volume as volume

@@ -2,10 +2,12 @@
 
 Grids are offsets from the set point in degrees, both ends inclusive
 (docs/conventions.md): ``(-180, 180, 10)`` gives 37 values, a 37 x 37 = 1369-point map
-indexed ``[q1 offset, q2 offset]``.
+indexed ``[q1 offset, q2 offset]``. The initial velocities are zero (the paper's maps) unless a
+grid fixes others: the map of a robot pushed at ``q1dot = 1 rad/s``.
 """
 
 import dataclasses
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -17,15 +19,19 @@ __all__ = ["GridSpec", "Grid", "offsets_deg", "make_grid"]
 
 @dataclasses.dataclass(frozen=True)
 class GridSpec:
-    """A zero-velocity grid, the config's ``[grid]`` table.
+    """A grid of initial angles at fixed velocities, the config's ``[grid]`` table.
 
     Attributes:
         q1_deg: ``[start, stop, step]`` of the q1 offsets from the set point (deg), stop inclusive.
         q2_deg: the same for q2.
+        q1dot_rad_s: every run's initial link-1 velocity (rad/s); None: zero (the paper's maps).
+        q2dot_rad_s: the same for link 2.
     """
 
     q1_deg: tuple[float, float, float] = (-180.0, 180.0, 10.0)
     q2_deg: tuple[float, float, float] = (-180.0, 180.0, 10.0)
+    q1dot_rad_s: float | None = None
+    q2dot_rad_s: float | None = None
 
     def __post_init__(self):
         for name in ("q1_deg", "q2_deg"):
@@ -33,6 +39,18 @@ class GridSpec:
                 offsets_deg(getattr(self, name), name)
             except ValueError as err:
                 raise FieldError("GridSpec", name, str(err).split(": ", 1)[1]) from None
+        for name in ("q1dot_rad_s", "q2dot_rad_s"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise FieldError("GridSpec", name, f"expected a finite velocity (rad/s), got {v!r}")
+            object.__setattr__(self, name, float(v))
+
+    @property
+    def velocities(self) -> tuple[float, float]:
+        """``(q1dot, q2dot)`` of every run (rad/s)."""
+        return (self.q1dot_rad_s or 0.0, self.q2dot_rad_s or 0.0)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -83,12 +101,12 @@ def offsets_deg(spec, name: str = "range") -> np.ndarray:
 
 
 def make_grid(x_eq, spec: GridSpec = GridSpec()) -> Grid:
-    """Zero-velocity initial conditions around a set point.
+    """Initial conditions around a set point, at the grid's velocities (default zero).
 
     Args:
-        x_eq: (n,) set point; q1 and q2 are offset, every other state keeps its
-            set-point value (zero velocities; the equilibrium torque on 5-state plants).
-        spec: the two ranges.
+        x_eq: (n,) set point; q1 and q2 are offset, the velocities are the grid's, every
+            other state keeps its set-point value (the equilibrium torque on 5-state plants).
+        spec: the two ranges and the velocities.
 
     Returns:
         The grid, rows = q1 offsets, columns = q2 offsets.
@@ -100,5 +118,5 @@ def make_grid(x_eq, spec: GridSpec = GridSpec()) -> Grid:
     x0 = np.tile(x_eq, (g1.size, 1))
     x0[:, 0] += g1.ravel()
     x0[:, 1] += g2.ravel()
-    x0[:, 2:4] = 0.0
+    x0[:, 2:4] = spec.velocities
     return Grid(x0, d1, d2)

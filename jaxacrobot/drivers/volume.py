@@ -1,0 +1,160 @@
+"""The basin's volume in the full state space: ``jaxacrobot volume CONFIG --out DIR``.
+
+A volume config is an ROA config (:class:`~jaxacrobot.drivers.roa.RoaSpec`: model, controller,
+set point, plant, criteria, sim; its ``[grid]`` is not used) plus a ``[volume]`` table::
+
+    [volume]
+    samples = 65536            # initial states in all, a multiple of replicates
+    replicates = 16            # independent scrambled Sobol' sequences (the interval's)
+    seed = 0
+    batch = 65536              # at most this many runs per sweep (bounded memory)
+    q1_deg = [-30, 30]         # the box: offsets from the set point
+    q2_deg = [-30, 30]
+    q1dot_rad_s = [-1, 1]      # initial velocities
+    q2dot_rad_s = [-1, 1]
+    # tau2_Nm = [-1, 1]        # the robot's extra states by name (else at the set point):
+    # P1_Pa = [-1e4, 1e4]      # tau2 on the lag plant, P1, P2 on the pneumatic plant
+    slice_velocities_rad_s = [-1.0, 0.0, 1.0]   # the figure's (q1, q2) slices at these
+    slice_points = 25          # q1dot x q2dot velocities, points per axis (0 = no slices)
+
+:func:`run_volume` returns ``volume.json``'s document (:mod:`jaxacrobot.roa.volume` for the
+estimator and its interval).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from jaxacrobot.control.controllers import to_dict
+from jaxacrobot.drivers.roa import RoaSpec, design_document, model_document, reference, setup
+from jaxacrobot.roa.sweep import sweep
+from jaxacrobot.roa.volume import VolumeBox, box_bounds, certified_set, velocity_slices, volume
+from jaxacrobot.spec import FieldError, dump
+
+__all__ = ["VolumeOptions", "VolumeSpec", "run_volume"]
+
+
+@dataclasses.dataclass(frozen=True)
+class VolumeOptions(VolumeBox):
+    """The ``[volume]`` table: the box (:class:`~jaxacrobot.roa.volume.VolumeBox`) and the sampling.
+
+    Attributes:
+        samples: initial states in all (a multiple of ``replicates``).
+        replicates: independent scrambled Sobol' sequences (>= 2).
+        seed: seeds the replicates.
+        batch: at most this many runs per sweep.
+        slice_velocities_rad_s: velocities of the figure's slices (each pair ``(q1dot, q2dot)``).
+        slice_points: points per axis of each slice (0: no slices).
+    """
+
+    samples: int = 65536
+    replicates: int = 16
+    seed: int = 0
+    batch: int = 65536
+    slice_velocities_rad_s: tuple[float, ...] = (-1.0, 0.0, 1.0)
+    slice_points: int = 25
+
+    def __post_init__(self):
+        super().__post_init__()
+        for name, lo in (("samples", 2), ("replicates", 2), ("seed", 0), ("batch", 1), ("slice_points", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise FieldError("VolumeOptions", name, f"expected an integer >= {lo}, got {v!r}")
+        if self.samples % self.replicates:
+            raise FieldError("VolumeOptions", "samples",
+                             f"expected a multiple of replicates ({self.replicates}), got {self.samples}")
+        if self.slice_points == 1:
+            raise FieldError("VolumeOptions", "slice_points", "expected 0 (no slices) or >= 2, got 1")
+        try:
+            v = tuple(float(x) for x in self.slice_velocities_rad_s)
+        except (TypeError, ValueError):
+            raise FieldError("VolumeOptions", "slice_velocities_rad_s",
+                             f"expected a list of velocities (rad/s), got {self.slice_velocities_rad_s!r}") from None
+        if not v or not np.all(np.isfinite(v)):
+            raise FieldError("VolumeOptions", "slice_velocities_rad_s", f"expected finite velocities, got {v!r}")
+        object.__setattr__(self, "slice_velocities_rad_s", v)
+
+    @property
+    def box(self) -> VolumeBox:
+        return VolumeBox(**{f.name: getattr(self, f.name) for f in dataclasses.fields(VolumeBox)})
+
+
+@dataclasses.dataclass(frozen=True)
+class VolumeSpec(RoaSpec):
+    """A volume experiment: an ROA experiment (its ``[grid]`` unused) and the ``[volume]`` table."""
+
+    volume: VolumeOptions = VolumeOptions()
+
+    def __post_init__(self):
+        super().__post_init__()
+        names = self.plant.build(self.model).state_names
+        try:
+            box_bounds(self.volume.box, names)
+        except ValueError as err:
+            field = str(err).split(":", 1)[0]
+            raise FieldError("", f"volume.{field}", str(err).split(": ", 1)[1]) from None
+
+
+def run_volume(spec: VolumeSpec, *, progress=None) -> dict:
+    """Estimate the experiment's basin volume; returns the ``volume.json`` document.
+
+    Args:
+        spec: the experiment.
+        progress: optional ``progress(done, total)`` over the samples (host side).
+    """
+    t0 = time.perf_counter()
+    s = setup(spec)
+    ref = reference(spec, s)
+    opts = spec.volume
+    res = volume(s.plant, s.controller, s.x_eq, opts.box, samples=opts.samples, dt=spec.sim.dt,
+                 criteria=spec.criteria, replicates=opts.replicates, seed=opts.seed, certificate=ref.certificate,
+                 devices=spec.sim.devices or None, q1_star=ref.q1_star, batch=opts.batch, progress=progress)
+    est = res.estimate
+    slices = None
+    if opts.slice_points:
+        v = opts.slice_velocities_rad_s
+        x0, d1, d2 = velocity_slices(s.x_eq, opts.q1_deg, opts.q2_deg, opts.slice_points, v)
+        n = x0.shape[2]
+        out = sweep(s.plant, s.controller, x0.reshape(-1, x0.shape[-1]), dt=spec.sim.dt, criteria=spec.criteria,
+                    certificate=ref.certificate, devices=spec.sim.devices or None, q1_star=ref.q1_star)
+        conv = out.converged.reshape(len(v), len(v), len(d1), len(d2))
+        slices = {"velocities_rad_s": list(v), "q1_offsets_deg": d1.tolist(), "q2_offsets_deg": d2.tolist(),
+                  "converged": conv.astype(int).tolist(), "counts": conv.reshape(len(v), len(v), n).sum(-1).tolist(),
+                  "sweep_s": round(out.elapsed_s, 4)}
+    cs = certified_set(ref.certificate, s.x_eq, opts.box, s.plant.state_names, seed=opts.seed)
+    certified = None if cs is None else {
+        "fraction": cs.fraction, "exact": cs.exact, "ci95": list(cs.ci95), "level": cs.level,
+        "proven_level": float(ref.certificate.proven_level), "center": cs.center.tolist(), "S": cs.S.tolist(),
+        "states": [s.plant.state_names[i] for i in cs.index],
+        "what": "the certificate's proven invariant set inside the tolerance band (docs/certificate.md), "
+                "restricted to the box: every state in it is in the basin"}
+    return {
+        "name": spec.name,
+        "fraction": est.fraction,
+        "ci95": list(est.ci95),
+        "samples": est.samples,
+        "replicates": opts.replicates,
+        "replicate_fractions": est.replicate_fractions.tolist(),
+        "hits": est.hits,
+        "seed": opts.seed,
+        "box": {k: v for k, v in dump(opts.box).items()},
+        "estimator": "randomized QMC: scrambled Sobol' replicates, Student t 95 % interval",
+        "history": [[int(h[0]), h[1], h[2], h[3]] for h in est.history],
+        "certified_early": res.certified_early,
+        "rounds": res.rounds,
+        "sweep_s": round(res.sweep_s, 4),
+        "elapsed_s": round(time.perf_counter() - t0, 4),
+        "slices": slices,
+        "certified": certified,
+        "model": model_document(spec.model),
+        "plant": {**dump(spec.plant), "states": int(s.x_eq.shape[0]), "x_eq": np.asarray(s.x_eq).tolist()},
+        "design": design_document(spec.controller),
+        "controller": to_dict(s.controller),
+        "synthesis": s.synthesis,
+        "criteria": {**dump(spec.criteria), "reference_used": "rest" if ref.use_rest else "set_point"},
+        "sim": {**dump(spec.sim), "integrator": "rk4", "dtype": "float64"},
+        "set_point_deg": np.degrees(s.x_eq[:2]).tolist(),
+    }

@@ -1,0 +1,332 @@
+"""Basin volumes in the full state space: randomized quasi-Monte Carlo with a confidence interval.
+
+The paper's maps are one slice of the region of attraction: initial velocities zero. The volume
+is the fraction of a box of initial states (offsets of ``q1``, ``q2`` and of the velocities from
+the set point; on the robot's plants the extra states' offsets too, else held at the set point;
+controller states start at rest) whose runs meet the paper's criteria.
+
+Estimator (:func:`rqmc_fraction`): ``R`` independent scrambled Sobol' sequences
+(``scipy.stats.qmc.Sobol``, seeds spawned from one ``numpy.random.SeedSequence``) of ``n``
+points each. Every replicate's fraction is an unbiased estimate of the volume fraction, and the
+replicates are independent, so the estimate is their mean and the 95 % interval is Student's
+``t`` interval of the ``R`` replicate fractions (clipped to [0, 1]); scrambled nets converge
+faster than plain Monte Carlo for the same samples, which the interval's width shows
+(``history``). Samples stream through the sweep in rounds of at most ``batch`` initial
+conditions (the next ``batch / R`` points of every replicate; one compiled program, the last
+round padded), so memory stays bounded whatever the number of samples.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+import warnings
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+from jaxacrobot.roa.grid import GridSpec, make_grid
+from jaxacrobot.roa.sweep import Criteria, sweep
+from jaxacrobot.spec import FieldError
+
+__all__ = ["VolumeBox", "VolumeResult", "Estimate", "rqmc_fraction", "t_interval", "volume", "box_bounds",
+           "velocity_slices", "CertifiedSet", "certified_set"]
+
+#: the box's fields and the plant state each offsets, with the factor from the field's unit to the state's
+_AXES = (("q1_deg", 0, math.pi / 180.0), ("q2_deg", 1, math.pi / 180.0), ("q1dot_rad_s", 2, 1.0),
+         ("q2dot_rad_s", 3, 1.0))
+#: the robot plants' extra states (state name, field, unit factor): offsets held at 0 unless given
+_EXTRA = (("tau2", "tau2_Nm", 1.0), ("P1", "P1_Pa", 1.0), ("P2", "P2_Pa", 1.0))
+
+
+def _pair(value, owner: str, name: str, optional: bool = False):
+    if value is None and optional:
+        return None
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise FieldError(owner, name, f"expected [lo, hi], got {value!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi)) or not lo < hi:
+        raise FieldError(owner, name, f"expected finite lo < hi, got {value!r}")
+    return (lo, hi)
+
+
+@dataclasses.dataclass(frozen=True)
+class VolumeBox:
+    """A box of initial states, offsets from the set point (the ``[volume]`` table's box).
+
+    Attributes:
+        q1_deg, q2_deg: ``[lo, hi]`` offsets of the joint angles (deg).
+        q1dot_rad_s, q2dot_rad_s: ``[lo, hi]`` initial velocities (rad/s).
+        tau2_Nm: the torque-lag plant's joint-2 torque offset (N m); None: at the set point.
+        P1_Pa, P2_Pa: the pneumatic plant's chamber pressure offsets (Pa); None: at the set point.
+    """
+
+    q1_deg: tuple[float, float] = (-30.0, 30.0)
+    q2_deg: tuple[float, float] = (-30.0, 30.0)
+    q1dot_rad_s: tuple[float, float] = (-1.0, 1.0)
+    q2dot_rad_s: tuple[float, float] = (-1.0, 1.0)
+    tau2_Nm: tuple[float, float] | None = None
+    P1_Pa: tuple[float, float] | None = None
+    P2_Pa: tuple[float, float] | None = None
+
+    def __post_init__(self):
+        for name, _, _ in _AXES:
+            object.__setattr__(self, name, _pair(getattr(self, name), "VolumeBox", name))
+        for _, name, _ in _EXTRA:
+            object.__setattr__(self, name, _pair(getattr(self, name), "VolumeBox", name, optional=True))
+
+
+def box_bounds(box: VolumeBox, state_names) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(index, lo, hi)``: the plant states the box varies and their offset bounds in state units.
+
+    Raises:
+        ValueError: the box names a state the plant lacks (e.g. ``tau2_Nm`` on the 4-state plant).
+    """
+    idx, lo, hi = [], [], []
+    for name, i, f in _AXES:
+        a, b = getattr(box, name)
+        idx.append(i), lo.append(a * f), hi.append(b * f)
+    for state, name, f in _EXTRA:
+        v = getattr(box, name)
+        if v is None:
+            continue
+        if state not in state_names:
+            raise ValueError(f"{name}: the {len(state_names)}-state plant has no {state} state "
+                             f"(its states: {', '.join(state_names)})")
+        idx.append(list(state_names).index(state)), lo.append(v[0] * f), hi.append(v[1] * f)
+    return np.asarray(idx), np.asarray(lo), np.asarray(hi)
+
+
+def t_interval(fractions) -> tuple[float, float, float]:
+    """``(mean, lo, hi)``: the replicates' mean and Student's 95 % interval, clipped to [0, 1]."""
+    from scipy import stats
+
+    f = np.asarray(fractions, dtype=float)
+    m = float(f.mean())
+    if f.size < 2:
+        return m, 0.0, 1.0
+    half = float(stats.t.ppf(0.975, f.size - 1) * f.std(ddof=1) / math.sqrt(f.size))
+    return m, max(0.0, m - half), min(1.0, m + half)
+
+
+class Estimate(NamedTuple):
+    """A volume fraction from replicated scrambled Sobol' samples.
+
+    Attributes:
+        fraction: the mean of the replicates' fractions.
+        ci95: ``(lo, hi)`` Student's 95 % interval of the replicates.
+        replicate_fractions: (R,) each replicate's fraction.
+        samples: the samples drawn (``R * n``).
+        hits: samples that met the criteria.
+        history: ``[samples so far, fraction, lo, hi]`` after every round.
+    """
+
+    fraction: float
+    ci95: tuple[float, float]
+    replicate_fractions: np.ndarray
+    samples: int
+    hits: int
+    history: list
+
+
+def _check_counts(samples, replicates, batch):
+    for name, v, lo in (("samples", samples, 2), ("replicates", replicates, 2), ("batch", batch, 1)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+            raise ValueError(f"{name}: expected an integer >= {lo}, got {v!r}")
+    if samples % replicates:
+        raise ValueError(f"samples: expected a multiple of replicates ({replicates}), got {samples}")
+
+
+def rqmc_fraction(indicator: Callable[[np.ndarray], np.ndarray], lo, hi, *, samples: int, replicates: int = 16,
+                  seed: int = 0, batch: int = 65536,
+                  progress: Callable[[int, int], None] | None = None) -> Estimate:
+    """The fraction of the box ``[lo, hi]`` where ``indicator`` holds, by randomized QMC.
+
+    Args:
+        indicator: ``points (M, d) -> (M,) bool``, called once per round.
+        lo, hi: (d,) the box.
+        samples: points in all (a multiple of ``replicates``).
+        replicates: independent scrambled Sobol' sequences (>= 2).
+        seed: seeds every replicate (``SeedSequence(seed).spawn``).
+        batch: at most this many points per call of ``indicator`` (at least one per replicate).
+        progress: ``progress(done, samples)`` after every round.
+    """
+    from scipy.stats import qmc
+
+    _check_counts(samples, replicates, batch)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    d = lo.shape[0]
+    per = samples // replicates
+    block = max(1, min(per, batch // replicates))
+    gens = [qmc.Sobol(d, scramble=True, seed=np.random.default_rng(s))
+            for s in np.random.SeedSequence(int(seed)).spawn(replicates)]
+    hits = np.zeros(replicates, dtype=np.int64)
+    done, history = 0, []
+    while done < per:
+        n = min(block, per - done)
+        with warnings.catch_warnings():  # a block that is not a power of 2 keeps the net's
+            warnings.simplefilter("ignore", UserWarning)  # randomization, only loses its balance
+            u = np.concatenate([g.random(n) for g in gens])
+        pts = lo + u * (hi - lo)
+        ok = np.asarray(indicator(pts), dtype=bool).reshape(replicates, n)
+        hits += ok.sum(axis=1)
+        done += n
+        m, a, b = t_interval(hits / done)
+        history.append([done * replicates, m, a, b])
+        if progress is not None:
+            progress(done * replicates, samples)
+    m, a, b = t_interval(hits / per)
+    return Estimate(m, (a, b), hits / per, samples, int(hits.sum()), history)
+
+
+class VolumeResult(NamedTuple):
+    """:func:`volume`'s outcome: the :class:`Estimate` and what the sweeps cost.
+
+    Attributes:
+        estimate: the fraction, its interval and history.
+        certified_early: runs retired early by the certificate.
+        sweep_s: wall-clock time of the sweeps (s).
+        rounds: sweeps run.
+    """
+
+    estimate: Estimate
+    certified_early: int
+    sweep_s: float
+    rounds: int
+
+
+def volume(plant, controller, x_eq, box: VolumeBox, *, samples: int, dt: float, criteria: Criteria = Criteria(),
+           replicates: int = 16, seed: int = 0, certificate=None, devices: int | None = None,
+           q1_star: float | None = None, batch: int = 65536,
+           progress: Callable[[int, int], None] | None = None) -> VolumeResult:
+    """The volume fraction of ``box`` around ``x_eq`` in the basin (see the module docstring).
+
+    Args:
+        plant, controller: the closed loop (as for :func:`~jaxacrobot.roa.sweep.sweep`).
+        x_eq: (n,) the plant's set point; the box's offsets are added to it.
+        box: the box of offsets.
+        samples, replicates, seed, batch, progress: as for :func:`rqmc_fraction`.
+        dt, criteria, certificate, devices, q1_star: as for the sweep.
+
+    Raises:
+        ValueError: a bad count, or a box state the plant lacks (naming the field).
+    """
+    if not isinstance(box, VolumeBox):
+        raise ValueError(f"box: expected a VolumeBox, got {type(box).__name__}")
+    x_eq = np.asarray(x_eq, dtype=float)
+    idx, lo, hi = box_bounds(box, plant.state_names)
+    _check_counts(samples, replicates, batch)
+    width = replicates * max(1, min(samples // replicates, batch // replicates))
+    spent = {"sweep_s": 0.0, "certified": 0, "rounds": 0}
+
+    def indicator(pts):
+        x0 = np.tile(x_eq, (width, 1))
+        x0[:pts.shape[0], idx] += pts  # a short last round is padded with the set point
+        res = sweep(plant, controller, x0, dt=dt, criteria=criteria, certificate=certificate, devices=devices,
+                    q1_star=q1_star)
+        spent["sweep_s"] += res.elapsed_s
+        spent["certified"] += int(res.certified[:pts.shape[0]].sum())
+        spent["rounds"] += 1
+        return res.converged[:pts.shape[0]]
+
+    est = rqmc_fraction(indicator, lo, hi, samples=samples, replicates=replicates, seed=seed, batch=batch,
+                        progress=progress)
+    return VolumeResult(est, spent["certified"], spent["sweep_s"], spent["rounds"])
+
+
+def velocity_slices(x_eq, q1_deg, q2_deg, points: int, velocities) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Initial conditions of (q1, q2) slices at fixed velocities: ``(x0, q1_offsets, q2_offsets)``.
+
+    Slice ``(i, j)`` holds ``q1dot = velocities[i]``, ``q2dot = velocities[j]`` on a
+    ``points x points`` grid of ``[lo, hi]`` offsets (deg); ``x0`` is (V, V, points * points, n),
+    each slice row-major in ``[q1 offset, q2 offset]`` as :func:`~jaxacrobot.roa.grid.make_grid`
+    builds it (the slice at zero velocities is the map's grid).
+    """
+    if isinstance(points, bool) or not isinstance(points, int) or points < 2:
+        raise ValueError(f"points: expected an integer >= 2, got {points!r}")
+    ranges = [(float(lo), float(hi), (float(hi) - float(lo)) / (points - 1)) for lo, hi in (q1_deg, q2_deg)]
+    out, grid = [], None
+    for v1 in velocities:
+        row = []
+        for v2 in velocities:
+            grid = make_grid(x_eq, GridSpec(*ranges, q1dot_rad_s=float(v1), q2dot_rad_s=float(v2)))
+            row.append(grid.x0)
+        out.append(row)
+    return np.asarray(out), grid.q1_offsets_deg, grid.q2_offsets_deg
+
+
+class CertifiedSet(NamedTuple):
+    """The proven part of the basin inside a box: the certificate's set ``E_c`` restricted to the
+    box's states (the others at the box's start values, controller states at rest).
+
+    In the box's coordinates ``y`` (offsets of the varied states, state units) it is the
+    ellipsoid ``(y - center)^T S (y - center) <= level``.
+
+    Attributes:
+        fraction: its volume over the box's.
+        exact: True when the ellipsoid lies inside the box (``fraction`` is then its volume in
+            closed form) or misses it; False: estimated from ``samples`` scrambled Sobol' points
+            of the part of the box inside the ellipsoid's bounding box.
+        ci95: the interval of a sampled fraction (``(fraction, fraction)`` when exact).
+        center: (k,) the ellipsoid's center.
+        S: (k, k) its shape matrix.
+        level: its level (the certificate's proven level less what the fixed states and the
+            equilibrium's offset take); <= 0: the box's slice misses the set.
+        index: (k,) the plant states the box varies.
+    """
+
+    fraction: float
+    exact: bool
+    ci95: tuple[float, float]
+    center: np.ndarray
+    S: np.ndarray
+    level: float
+    index: np.ndarray
+
+
+def certified_set(certificate, x_eq, box: VolumeBox, state_names, *, samples: int = 1 << 20,
+                  seed: int = 0) -> CertifiedSet | None:
+    """The certificate's proven set ``{(xi - xi_eq)^T P (xi - xi_eq) <= proven_level}`` in ``box``.
+
+    Every state of that set lies in the basin by the paper's criteria: the set is proven
+    invariant under the sweep's floating-point step and inside the tolerance band
+    (docs/certificate.md), so a run that starts there ends there. Returns None without a
+    certificate.
+    """
+    if certificate is None:
+        return None
+    x_eq = np.asarray(x_eq, dtype=float)
+    idx, lo, hi = box_bounds(box, state_names)
+    P = np.asarray(certificate.P, dtype=float)
+    n = P.shape[0]
+    xi0 = np.zeros(n)
+    xi0[:x_eq.shape[0]] = x_eq
+    d0 = xi0 - np.asarray(certificate.xi_eq, dtype=float)  # xi - xi_eq at zero offsets: d = d0 + E y
+    E = np.zeros((n, len(idx)))
+    E[idx, np.arange(len(idx))] = 1.0
+    S = E.T @ P @ E
+    b = E.T @ P @ d0
+    center = -np.linalg.solve(S, b)
+    c = float(certificate.proven_level) - float(d0 @ P @ d0) + float(center @ S @ center)
+    k = len(idx)
+    box_volume = float(np.prod(hi - lo))
+    if c <= 0:
+        return CertifiedSet(0.0, True, (0.0, 0.0), center, S, c, idx)
+    half = np.sqrt(c * np.diag(np.linalg.inv(S)))
+    if np.all(center - half >= lo) and np.all(center + half <= hi):
+        ball = math.pi ** (k / 2) / math.gamma(k / 2 + 1)
+        vol = ball * c ** (k / 2) / math.sqrt(float(np.linalg.det(S)))
+        f = vol / box_volume
+        return CertifiedSet(f, True, (f, f), center, S, c, idx)
+    # sample only where the ellipsoid can be: the box cut to the ellipsoid's bounding box
+    a, b = np.maximum(lo, center - half), np.minimum(hi, center + half)
+    if np.any(a >= b):
+        return CertifiedSet(0.0, True, (0.0, 0.0), center, S, c, idx)
+    share = float(np.prod(b - a)) / box_volume
+    inside = lambda y: np.einsum("ij,jk,ik->i", y - center, S, y - center) <= c
+    est = rqmc_fraction(inside, a, b, samples=samples // 16 * 16, replicates=16, seed=seed)
+    return CertifiedSet(share * est.fraction, False, (share * est.ci95[0], share * est.ci95[1]), center, S, c, idx)
