@@ -219,6 +219,7 @@ def test_gpu_script_dry_run(tmp_path):
     assert line["dry_run"] is True and line["dtype"] == "float64" and line["slots_chosen"] in (16, 64)
     assert line["maps"]["coarse"]["points"] == 169 and line["maps"]["coarse"]["ic_steps_per_s"] > 0
     assert all(v["cells_differing_from_first"] == 0 for v in line["slots_measured"].values())
+    assert line["chunk_chosen"] in (50, 100) and set(line["chunks_measured"]) == {"50", "100"}
     assert 0 <= line["volume"]["ci95"][0] <= line["volume"]["fraction"] <= line["volume"]["ci95"][1] <= 1
 
 

@@ -2,8 +2,8 @@
 
 On the default backend (a GPU when one is present), float64 throughout:
 
-* the lock-step width (``slots``) chosen by measurement: the fine map's warm sweep at every
-  candidate width, the fastest kept, every width's map compared with the default width's;
+* the lock-step width (``slots``) and the steps per chunk chosen by measurement: the fine map's
+  warm sweep at every candidate, the fastest kept, every map compared with the first width's;
 * the 10-degree and fine (default 2-degree) Spong maps of Fig. 2 at the chosen width: counts,
   warm seconds (median of ``--repeats``), initial-condition steps per second (every run's steps
   up to its decision, over the sweep's time), cold seconds of the first map;
@@ -35,12 +35,14 @@ def main() -> None:
     ap.add_argument("--dry-run", action="store_true", help="toy sizes: check that every part runs")
     ap.add_argument("--fine-deg", type=float, default=2.0, help="step of the fine map (deg)")
     ap.add_argument("--slots", default="64,256,1024,4096,16384", help="lock-step widths to measure")
+    ap.add_argument("--chunks", default="25,50,100,200", help="steps per chunk to measure (at the chosen width)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--volume-samples", type=int, default=1_000_000)
     ap.add_argument("--batch", type=int, default=262144, help="runs per sweep of the volume estimate")
     args = ap.parse_args()
     if args.dry_run:
         args.fine_deg, args.slots, args.repeats, args.volume_samples, args.batch = 30.0, "16,64", 1, 1024, 512
+        args.chunks = "50,100"
     from jaxacrobot import xla
 
     xla.configure(host_devices=xla.cpu_cores())  # CPU only: the options and one device per core
@@ -72,12 +74,13 @@ def main() -> None:
     def grid(step):
         return make_grid(np.asarray(x_eq), GridSpec((-180, 180, step), (-180, 180, step))).x0
 
-    def timed(x0, slots, repeats):
-        res = sweep(plant, ctrl, x0, dt=dt, criteria=crit, certificate=cert, slots=slots)  # compiles
+    def timed(x0, slots, repeats, chunk=50):
+        run = lambda: sweep(plant, ctrl, x0, dt=dt, criteria=crit, certificate=cert, slots=slots, chunk=chunk)
+        res = run()  # compiles
         runs = []
         for _ in range(repeats):
             t = time.perf_counter()
-            res = sweep(plant, ctrl, x0, dt=dt, criteria=crit, certificate=cert, slots=slots)
+            res = run()
             runs.append(time.perf_counter() - t)
         return res, statistics.median(runs)
 
@@ -91,13 +94,19 @@ def main() -> None:
         by_width[w] = {"warm_s": round(s, 4), "count": res.count,
                        "cells_differing_from_first": int((res.converged != ref).sum())}
     best = min(widths, key=lambda w: by_width[w]["warm_s"])
+    by_chunk = {}
+    for c in [int(c) for c in args.chunks.split(",")]:
+        res, s_ = timed(fine, best, args.repeats, chunk=c)
+        by_chunk[c] = {"warm_s": round(s_, 4), "count": res.count,
+                       "cells_differing_from_first": int((res.converged != ref).sum())}
+    chunk = min(by_chunk, key=lambda c: by_chunk[c]["warm_s"])
 
     def map_line(step):
         x0 = grid(step)
         t = time.perf_counter()
-        res = sweep(plant, ctrl, x0, dt=dt, criteria=crit, certificate=cert, slots=best)
+        res = sweep(plant, ctrl, x0, dt=dt, criteria=crit, certificate=cert, slots=best, chunk=chunk)
         first = time.perf_counter() - t
-        res, warm = timed(x0, best, args.repeats)
+        res, warm = timed(x0, best, args.repeats, chunk)
         steps = float(np.sum(np.round(res.decided_s / dt)))
         return {"step_deg": step, "points": int(x0.shape[0]), "count": res.count, "first_s": round(first, 4),
                 "warm_s": round(warm, 4), "ic_steps": steps, "ic_steps_per_s": round(steps / warm),
@@ -127,6 +136,8 @@ def main() -> None:
         "certificate_s": round(cert_s, 2),
         "slots_measured": by_width,
         "slots_chosen": best,
+        "chunks_measured": by_chunk,
+        "chunk_chosen": chunk,
         "maps": maps,
         "volume": {"samples": n, "fraction": round(vol.estimate.fraction, 6),
                    "ci95": [round(v, 6) for v in vol.estimate.ci95], "warm_s": round(vol_s, 2),
