@@ -282,8 +282,14 @@ def _cmd_tune(args) -> int:
             doc, files = run_method_tune(spec, *method)
         _write(out, files)
         m = doc["method"]
+        found = f"exact count {doc['count'] or 'none found'}"
+        if "volume" in doc:
+            vol = doc["volume"]
+            fmt = lambda e: f"{e['fraction']:.4f} [{e['ci95'][0]:.4f}, {e['ci95'][1]:.4f}]"
+            found = (f"volume {fmt(vol['reported'])} (start {fmt(vol['start'])})" if "reported" in vol
+                     else "no design found")
         _say(f"tune {args.config}: {m['name']} (seed {m['seed']}, {m['wall_s']:.1f} s of {m['budget_s']:g} s, "
-              f"{m['simulations']} simulations): exact count {doc['count'] or 'none found'} -> {args.out}")
+             f"{m['simulations']} simulations): {found} -> {args.out}")
         return 0
     _prefetch_provenance()
     with _usage_errors(ValueError):

@@ -277,3 +277,66 @@ def test_certified_set_cut_by_the_box(spong):
     ratio = np.prod([20.0 - math.degrees(c[0])]) / 40.0  # the cut box's share of BOX
     target = whole.fraction / 2 / ratio
     assert half.ci95[0] <= target <= half.ci95[1], (half.fraction, half.ci95, target)
+
+
+# ------------------------------------------------------------------ tuning toward volume
+
+
+def _tune_volume_spec(*overrides):
+    from jaxacrobot.drivers.tune import TuneSpec
+
+    return load_toml(TuneSpec, CONFIGS / "tune_volume_spong.toml", overrides)
+
+
+def test_volume_goal_trains_on_a_fixed_sample_and_counts_it_exactly():
+    from jaxacrobot.drivers.tune import _Designs, build_problem, exact_setting, training_set
+    from jaxacrobot.model.plant import make_plant
+    from jaxacrobot.roa.volume import SampleSet, sample_box
+    from jaxacrobot.tune.verify import exact_counts
+
+    spec = _tune_volume_spec("volume.training_samples=64")
+    ts = training_set(spec)
+    assert isinstance(ts, SampleSet) and ts.shape == (64, 1)
+    assert ts == sample_box(spec.volume.box, ("q1", "q2", "q1dot", "q2dot"), 64, 0)  # seeded, repeatable
+    problem = build_problem(spec)
+    x_eq = np.array([math.pi / 2, 0.0, 0.0, 0.0])
+    assert np.allclose(problem.x0s, x_eq + ts.offsets)
+    _, lo, hi = box_bounds(spec.volume.box, ("q1", "q2", "q1dot", "q2dot"))
+    assert np.all(ts.offsets >= lo) and np.all(ts.offsets <= hi) and np.any(ts.offsets[:, 2] != 0)
+    # the tuners' exact count of the sample equals a direct sweep of the same states
+    par = problem.parametrization
+    thetas = np.stack([np.asarray(par.init()), np.asarray(par.init()) + 0.5])
+    ex = exact_setting(spec)
+    res = exact_counts(problem, thetas, ex.grid, ex.criteria, ex.dt)
+    designs = _Designs(spec, problem)
+    for i, th in enumerate(thetas):
+        d = designs.of_theta(th)
+        direct = sweep(make_plant(d["model"], "ideal"), d["controller"], ts.initial_states(x_eq), dt=DT).converged
+        assert res.feasible[i] and res.count[i] == direct.sum()
+
+
+@pytest.mark.parametrize("override, key", [("goal.kind=\"count\"", "goal.kind"),
+                                           ("volume.training_samples=3", "volume.training_samples"),
+                                           ("volume.tau2_Nm=[-1, 1]", "volume.tau2_Nm")])
+def test_volume_goal_config_errors(override, key):
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        _tune_volume_spec(override)
+
+
+def test_volume_goal_full_run_refused_and_method_run(tmp_path):
+    cfg = str(CONFIGS / "tune_volume_spong.toml")
+    full = subprocess.run([sys.executable, "-m", "jaxacrobot", "tune", cfg, "--out", str(tmp_path / "full")],
+                          capture_output=True, text=True, timeout=300)
+    assert full.returncode == 2 and "goal.kind" in full.stderr and len(full.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "full").exists()
+    run = subprocess.run([sys.executable, "-m", "jaxacrobot", "tune", cfg, "--out", str(tmp_path / "m"),
+                          "--method", "random", "--budget-s", "10", "--set", "volume.training_samples=64",
+                          "--set", "volume.samples=1024"], capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr[-3000:]
+    doc = json.loads((tmp_path / "m" / "result.json").read_text())
+    assert doc["training_samples"] == 64 and doc["goal"]["kind"] == "volume"
+    for name in ("start", "reported"):
+        v = doc["volume"][name]
+        assert v["samples"] == 1024 and v["seed"] == 1 and v["ci95"][0] <= v["fraction"] <= v["ci95"][1]
+    assert 0 <= doc["method"]["selection_score"] <= 64  # the exact count of the training sample
+    assert "volume" in run.stdout

@@ -32,7 +32,12 @@ and it is removed when the run completes. Config schema (docs/tune.md)::
     [validation]                 # candidate checks (default: on when the robot's model is tuned)
     q2_margin_deg = 0.0          # the working range covers the grids' q2 span + this
     [goal]
-    kind = "count"               # or "minimize" with variable = "model.r", coverage, bisect_steps
+    kind = "count"               # or "minimize" with variable = "model.r", coverage, bisect_steps;
+                                 # or "volume": the full-state basin of the [volume] box
+    [volume]                     # goal "volume" only: the box (as in volume configs), the fixed
+    training_samples = 1024      # training sample (its first points of one scrambled Sobol'
+    samples = 16384              # sequence, seed) and the recount's estimate (samples, replicates,
+    q1dot_rad_s = [-2.0, 2.0]    # seed + 1: fresh points); tune --method only
     [surrogate]                  # dt, horizon_s, chunk, level_deg, velocity_weight_s, speed_limit, score
     [synthesis]                  # H-infinity designs in the loop: gamma_range, rtol (or a fixed gamma)
     [optimizer]                  # iterations, learning_rate, schedule, temperature, clip_norm, ...
@@ -77,12 +82,15 @@ from jaxacrobot.distributed import is_writer, process_count, process_index
 from jaxacrobot.drivers import figures
 from jaxacrobot.drivers.output import Progress, json_bytes, write_outputs
 from jaxacrobot.drivers.roa import model_document
+from jaxacrobot.drivers.volume import VolumeOptions
 from jaxacrobot.model.equilibria import SetPoint, equilibrium
 from jaxacrobot.model.params import AcrobotParams
 from jaxacrobot.model.plant import PlantSpec, make_plant
 from jaxacrobot.model.presets import PRESETS
-from jaxacrobot.roa.grid import GridSpec, make_grid, offsets_deg
+from jaxacrobot.roa.certificate import certify
+from jaxacrobot.roa.grid import GridSpec, offsets_deg
 from jaxacrobot.roa.sweep import Criteria, SimOptions
+from jaxacrobot.roa.volume import box_bounds, sample_box, volume
 from jaxacrobot.spec import ConfigError, FieldError, dump, get_path, load_toml, replace_paths, to_toml
 from jaxacrobot.tune.objective import Constraint, Goal, HinfSynthesisOptions, Problem, realize
 from jaxacrobot.tune.optimize import OptimizerSpec, optimize, temperature_at, theta_of_row
@@ -157,6 +165,28 @@ class RandomSearchOptions:
     seed: int = 0
 
 
+@dataclasses.dataclass(frozen=True)
+class TuneVolume(VolumeOptions):
+    """The ``[volume]`` table of a tuning config with ``goal.kind = "volume"``: the box and the
+    recount's estimate (:class:`~jaxacrobot.drivers.volume.VolumeOptions`), and the training sample.
+
+    Attributes:
+        training_samples: the fixed training set: the first points of one scrambled Sobol'
+            sequence of the box (seeded by ``seed``); the surrogate simulates them and the tuners
+            count them exactly, as the count goal does its grid. The recount estimates the
+            reported design's volume from ``samples`` fresh points (seeds from ``seed + 1``).
+    """
+
+    training_samples: int = 1024
+    slice_points: int = 0
+
+    def __post_init__(self):
+        super().__post_init__()
+        v = self.training_samples
+        if isinstance(v, bool) or not isinstance(v, int) or v < 16:
+            raise FieldError("TuneVolume", "training_samples", f"expected an integer >= 16, got {v!r}")
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class TuneSpec:
     """A tuning experiment (see the module docstring for the TOML form).
@@ -180,6 +210,7 @@ class TuneSpec:
         sim: the exact sweeps' step and devices.
         baseline: designs measured next to the tuned one.
         name: a label.
+        volume: ``goal.kind = "volume"``: the box, its training sample and the recount.
     """
 
     model: AcrobotParams = dataclasses.field(metadata={"presets": PRESETS})
@@ -200,9 +231,18 @@ class TuneSpec:
     baseline: tuple[Baseline, ...] = ()
     name: str = ""
     validation: Validation = Validation()
+    volume: TuneVolume | None = None
 
     def __post_init__(self):
         robot = self.model.actuator is not None
+        if (self.goal.kind == "volume") != (self.volume is not None):
+            raise FieldError("", "volume" if self.goal.kind == "volume" else "goal.kind",
+                             "goal.kind = \"volume\" and a [volume] table go together")
+        if self.volume is not None:
+            try:
+                box_bounds(self.volume.box, make_plant(self.model, self.plant.fidelity).state_names)
+            except ValueError as err:
+                raise FieldError("", f"volume.{str(err).split(':', 1)[0]}", str(err).split(": ", 1)[1]) from None
         if robot and self.setpoint.q1_deg is None:
             raise FieldError("", "setpoint.q1_deg", "required for the robot (e.g. 45)")
         if robot and not 0.0 < self.setpoint.q1_deg < 90.0:
@@ -315,15 +355,26 @@ def _set_point(spec: TuneSpec, p: AcrobotParams, q1: float | None = None) -> np.
     return np.asarray(make_plant(p, spec.plant.fidelity).set_point(spec.q1 if q1 is None else q1)[0])
 
 
+def training_set(spec: TuneSpec):
+    """The initial states the surrogate trains on and the tuners count: the ``[grid]``
+    (:class:`~jaxacrobot.roa.grid.GridSpec`), or under ``goal.kind = "volume"`` the fixed sample
+    of the box (:class:`~jaxacrobot.roa.volume.SampleSet`)."""
+    if spec.volume is None:
+        return spec.grid
+    names = make_plant(spec.model, spec.plant.fidelity).state_names
+    return sample_box(spec.volume.box, names, spec.volume.training_samples, spec.volume.seed)
+
+
 def build_problem(spec: TuneSpec, synthesis: HinfSynthesisOptions | None = None) -> Problem:
     """The experiment's :class:`~jaxacrobot.tune.objective.Problem` (training grid, surrogate)."""
-    grid = make_grid(_set_point(spec, spec.model), spec.grid)
+    x0s = training_set(spec).initial_states(_set_point(spec, spec.model))
     sur = spec.surrogate
     sur = dataclasses.replace(sur, limit_deg=spec.criteria.limit_deg)
     # the q2 offsets every counted grid spans: the working range of a validated candidate covers them
     q2 = spec.verify.q2_span
-    q2_span = (math.radians(min(spec.grid.q2_deg[0], -q2)), math.radians(max(spec.grid.q2_deg[1], q2)))
-    return Problem(spec.parametrization(), spec.constraint, spec.goal, grid.x0, sur, q1=spec.q1,
+    q2_lo, q2_hi = spec.grid.q2_deg[:2] if spec.volume is None else spec.volume.q2_deg
+    q2_span = (math.radians(min(q2_lo, -q2)), math.radians(max(q2_hi, q2)))
+    return Problem(spec.parametrization(), spec.constraint, spec.goal, x0s, sur, q1=spec.q1,
                    fidelity=spec.plant.fidelity, synthesis=synthesis or spec.synthesis,
                    penalty=spec.optimizer.penalty, devices=spec.sim.devices, validation=spec.validation,
                    q2_span=q2_span)
@@ -563,6 +614,9 @@ def run_tune(spec: TuneSpec, out_dir, *, resume: bool = True, progress: bool | N
             checkpoint (returns None); for tests and time-boxed sessions.
         provenance: the result's ``"provenance"`` entry (:func:`jaxacrobot.drivers.provenance.record`).
     """
+    if spec.goal.kind == "volume":
+        raise ConfigError("goal.kind: the full tuning run (gradient loop, random search, baselines, maps) counts "
+                          "grids; tune a volume with --method NAME --budget-s S")
     if spec.goal.set_points_deg is not None:
         raise ConfigError("goal.set_points_deg: the full tuning run (gradient loop, random search, baselines, maps) "
                           "counts one set point; run a problem of several with --method NAME --budget-s S")
@@ -820,7 +874,8 @@ def comparison_table(entries: dict, reported: str, grids: list, goal: Goal, tota
 
 def exact_setting(spec: TuneSpec) -> ExactSetting:
     """How the tuners count exactly: the training grid, the criteria, the sweep's step and devices."""
-    return ExactSetting(spec.grid, spec.criteria, spec.sim.dt, spec.sim.early_retirement, spec.sim.devices or None)
+    return ExactSetting(training_set(spec), spec.criteria, spec.sim.dt, spec.sim.early_retirement,
+                        spec.sim.devices or None)
 
 
 def run_method_tune(spec: TuneSpec, method: str, budget_s: float, seed: int) -> tuple[dict, dict]:
@@ -843,7 +898,9 @@ def run_method_tune(spec: TuneSpec, method: str, budget_s: float, seed: int) -> 
         d = _Designs(spec, problem).of_theta(res.theta)
         entry = _entry(spec, d, {})
         cache = _Cache(None)
-        if spec.goal.set_points_deg is None:
+        if spec.volume is not None:
+            pass  # the volume estimates below
+        elif spec.goal.set_points_deg is None:
             for step in spec.verify.grids_deg:
                 gname = _grid_name(step)
                 counts[gname] = _count(cache, spec, gname, d, spec.verify.grid(step))["count"]
@@ -865,6 +922,12 @@ def run_method_tune(spec: TuneSpec, method: str, budget_s: float, seed: int) -> 
                       for st in spec.verify.grids_deg}
             entry["feasible"] = entry["feasible"] and all(r["feasible"] for r in by_set_point)
         entry["count"] = counts
+    volumes = None
+    if spec.volume is not None:  # the start's and the reported design's volume, from fresh samples
+        start = _Designs(spec, problem).of_theta(problem.parametrization.init())
+        volumes = {"start": _volume_estimate(spec, start)}
+        if res.theta is not None:
+            volumes["reported"] = _volume_estimate(spec, d)
     span, q2_span = spec.verify.span_deg, spec.verify.q2_span
     doc = {
         "format": RESULT_FORMAT,
@@ -882,7 +945,9 @@ def run_method_tune(spec: TuneSpec, method: str, budget_s: float, seed: int) -> 
         "feasible": None if entry is None else entry["feasible"],
         **({"robust": None if entry is None else entry["robust"]} if spec.constraint.robust else {}),
         "count": counts,
-        "total": {_grid_name(st): maps_total(st, span, q2_span) * len(spec.set_points) for st in spec.verify.grids_deg},
+        "total": {} if spec.volume is not None else
+        {_grid_name(st): maps_total(st, span, q2_span) * len(spec.set_points) for st in spec.verify.grids_deg},
+        **({"volume": volumes, "training_samples": spec.volume.training_samples} if volumes is not None else {}),
         **({"set_points": by_set_point} if spec.goal.set_points_deg is not None else {}),
         "constraint": dump(spec.constraint),
         "goal": dump(spec.goal),
@@ -894,6 +959,23 @@ def run_method_tune(spec: TuneSpec, method: str, budget_s: float, seed: int) -> 
     trace = "elapsed_s,best_score\n" + "".join(f"{t},{b}\n" for t, b in res.trace)
     files = {"result.json": json_bytes(doc), "trace.csv": trace.encode(), "config.toml": to_toml(dump(spec)).encode()}
     return doc, files
+
+
+def _volume_estimate(spec: TuneSpec, d: dict) -> dict:
+    """A design's basin volume in the ``[volume]`` box from fresh samples (seeds from ``seed + 1``)."""
+    v = spec.volume
+    p = d["model"]
+    plant = spec.constraint.plant(make_plant(p, spec.plant.fidelity), smooth=False)
+    x_eq = _set_point(spec, p)
+    cert = None
+    if spec.sim.early_retirement:
+        cert = certify(plant, d["controller"], x_eq, dt=spec.sim.dt, tolerance_deg=spec.criteria.tolerance_deg)
+    res = volume(plant, d["controller"], x_eq, v.box, samples=v.samples, dt=spec.sim.dt, criteria=spec.criteria,
+                 replicates=v.replicates, seed=v.seed + 1, certificate=cert, devices=spec.sim.devices or None,
+                 batch=v.batch)
+    e = res.estimate
+    return {"fraction": e.fraction, "ci95": list(e.ci95), "samples": e.samples, "replicates": v.replicates,
+            "seed": v.seed + 1, "sweep_s": round(res.sweep_s, 3)}
 
 
 def main(config_path, out_dir, *, resume: bool = True, overrides: tuple[str, ...] = ()) -> dict:

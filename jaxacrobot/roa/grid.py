@@ -47,6 +47,10 @@ class GridSpec:
                 raise FieldError("GridSpec", name, f"expected a finite velocity (rad/s), got {v!r}")
             object.__setattr__(self, name, float(v))
 
+    def initial_states(self, x_eq) -> np.ndarray:
+        """(N, n) the grid's initial states around the set point ``x_eq`` (:func:`make_grid`)."""
+        return make_grid(x_eq, self).x0
+
     @property
     def velocities(self) -> tuple[float, float]:
         """``(q1dot, q2dot)`` of every run (rad/s)."""

@@ -31,7 +31,7 @@ from jaxacrobot.roa.sweep import Criteria, sweep
 from jaxacrobot.spec import FieldError
 
 __all__ = ["VolumeBox", "VolumeResult", "Estimate", "rqmc_fraction", "t_interval", "volume", "box_bounds",
-           "velocity_slices", "CertifiedSet", "certified_set"]
+           "velocity_slices", "CertifiedSet", "certified_set", "SampleSet", "sample_box"]
 
 #: the box's fields and the plant state each offsets, with the factor from the field's unit to the state's
 _AXES = (("q1_deg", 0, math.pi / 180.0), ("q2_deg", 1, math.pi / 180.0), ("q1dot_rad_s", 2, 1.0),
@@ -330,3 +330,58 @@ def certified_set(certificate, x_eq, box: VolumeBox, state_names, *, samples: in
     inside = lambda y: np.einsum("ij,jk,ik->i", y - center, S, y - center) <= c
     est = rqmc_fraction(inside, a, b, samples=samples // 16 * 16, replicates=16, seed=seed)
     return CertifiedSet(share * est.fraction, False, (share * est.ci95[0], share * est.ci95[1]), center, S, c, idx)
+
+
+class SampleSet:
+    """A fixed set of initial-state offsets, used where a grid is (e.g. a tuning goal's training set).
+
+    Attributes:
+        offsets: (M, k) offsets of the states ``index`` from a set point (state units), read-only.
+        index: (k,) the plant states they offset; the others start at the set point's values.
+    """
+
+    def __init__(self, offsets, index):
+        off = np.array(offsets, dtype=np.float64)
+        idx = np.array(index, dtype=int)
+        if off.ndim != 2 or off.shape[0] == 0 or off.shape[1] != idx.shape[0]:
+            raise ValueError(f"offsets: expected a non-empty (M, {idx.shape[0]}) array, got shape {off.shape}")
+        if not np.all(np.isfinite(off)):
+            raise ValueError("offsets: must be finite")
+        off.setflags(write=False)
+        idx.setflags(write=False)
+        self.offsets, self.index = off, idx
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(M, 1)``: a column of samples (as a grid's ``(n1, n2)``)."""
+        return (self.offsets.shape[0], 1)
+
+    def initial_states(self, x_eq) -> np.ndarray:
+        """(M, n) the samples' initial states around the set point ``x_eq``."""
+        x0 = np.tile(np.asarray(x_eq, dtype=float), (self.offsets.shape[0], 1))
+        x0[:, self.index] += self.offsets
+        return x0
+
+    def __eq__(self, other):
+        return (isinstance(other, SampleSet) and np.array_equal(self.index, other.index)
+                and np.array_equal(self.offsets, other.offsets))
+
+    def __hash__(self):
+        return hash((self.offsets.tobytes(), self.index.tobytes()))
+
+    def __repr__(self):
+        return f"SampleSet({self.offsets.shape[0]} samples of states {self.index.tolist()})"
+
+
+def sample_box(box: VolumeBox, state_names, samples: int, seed: int) -> SampleSet:
+    """The first ``samples`` points of one scrambled Sobol' sequence (``seed``) in ``box``."""
+    from scipy.stats import qmc
+
+    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
+        raise ValueError(f"samples: expected an integer >= 1, got {samples!r}")
+    idx, lo, hi = box_bounds(box, state_names)
+    gen = qmc.Sobol(len(idx), scramble=True, seed=np.random.default_rng(np.random.SeedSequence(int(seed))))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        u = gen.random(samples)
+    return SampleSet(lo + u * (hi - lo), idx)

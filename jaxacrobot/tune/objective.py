@@ -143,7 +143,9 @@ class Goal:
     """What to optimize.
 
     Attributes:
-        kind: ``"count"`` (the soft count) or ``"minimize"`` (a bounded variable, with the soft
+        kind: ``"count"`` (the soft count of the training grid), ``"volume"`` (the same of a
+            fixed sample of a box of initial states, velocities too: the full-state basin; the
+            tuning driver builds it) or ``"minimize"`` (a bounded variable, with the soft
             ``coverage`` as a constraint).
         variable: the minimized variable's path (``"model.r"``), for ``"minimize"``.
         coverage: ``"minimize"``: the fraction of the training grid to cover (default 0.95).
@@ -154,22 +156,22 @@ class Goal:
             schedule's goal); None: the problem's one set point.
     """
 
-    kind: Literal["count", "minimize"] = "count"
+    kind: Literal["count", "volume", "minimize"] = "count"
     variable: str | None = None
     coverage: float | None = None
     bisect_steps: int | None = None
     set_points_deg: tuple[float, ...] | None = None
 
     def __post_init__(self):
-        if self.kind not in ("count", "minimize"):
-            raise FieldError("Goal", "kind", f"expected 'count' or 'minimize', got {self.kind!r}")
+        if self.kind not in ("count", "volume", "minimize"):
+            raise FieldError("Goal", "kind", f"expected 'count', 'volume' or 'minimize', got {self.kind!r}")
         sp = self.set_points_deg
         if sp is not None:
             if self.kind != "count":
                 raise FieldError("Goal", "set_points_deg", "only with kind = \"count\" (the summed basins)")
             if not sp or any(not 0.0 < float(q) < 90.0 for q in sp) or len(set(sp)) != len(sp):
                 raise FieldError("Goal", "set_points_deg", f"expected distinct set points in (0, 90) deg, got {list(sp)}")
-        if self.kind == "count":
+        if self.kind in ("count", "volume"):
             for name in ("variable", "coverage", "bisect_steps"):
                 if getattr(self, name) is not None:
                     raise FieldError("Goal", name, "only with kind = \"minimize\"")

@@ -231,7 +231,8 @@ def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = 
     Args:
         problem: the tuning problem (its parametrization, constraint, set point and plant).
         thetas: (D, n_variables) unconstrained coordinates, one row per candidate.
-        grid: the zero-velocity grid, offsets from each candidate's own set point.
+        grid: the grid (:class:`~jaxacrobot.roa.grid.GridSpec`) or the samples
+            (:class:`~jaxacrobot.roa.volume.SampleSet`), offsets from each candidate's own set point.
         criteria: the paper's criteria.
         dt: RK4 step of the sweep (s).
         early_retirement: certify each feasible candidate (:func:`jaxacrobot.roa.certify`)
@@ -268,7 +269,7 @@ def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = 
         fix = lambda a: np.where(feasible.reshape((D,) + (1,) * (a.ndim - 1)), a, a[ref])
         plants, ctrls = jax.tree_util.tree_map(fix, plants), jax.tree_util.tree_map(fix, ctrls)
         x_eq = fix(np.asarray(x_eq))
-    x0s = np.stack([make_grid(x_eq[i], grid).x0 for i in range(D)])
+    x0s = np.stack([grid.initial_states(x_eq[i]) for i in range(D)])
     t_synth = time.perf_counter() - t0
     t1 = time.perf_counter()
     certs = [None] * D
