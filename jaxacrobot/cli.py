@@ -112,20 +112,28 @@ def _cmd_info(args) -> int:
     return 0
 
 
+def _with_bar(label: str, unit: str, run):
+    """``run(progress=...)`` with a progress bar on a terminal, bad input as a UsageError (e.g. no
+    stabilizing design at this set point). Without a bar to draw the sweep runs without its
+    progress callback: a program with host callbacks is never stored in the persistent
+    compilation cache."""
+    from jaxacrobot.drivers.output import Progress
+
+    bar = Progress(label, unit=unit)
+    try:
+        with _usage_errors(ValueError):
+            return run(progress=bar if bar.enabled else None)
+    finally:
+        bar.close()
+
+
 def _run_map(spec, out_dir, label: str, args) -> dict:
     from jaxacrobot.drivers import figures
-    from jaxacrobot.drivers.output import Progress, json_bytes
+    from jaxacrobot.drivers.output import json_bytes
     from jaxacrobot.drivers.roa import run_roa
     from jaxacrobot.spec import dump, to_toml
 
-    bar = Progress(label, unit="initial conditions")
-    try:
-        with _usage_errors(ValueError):  # e.g. no stabilizing design at this set point
-            # without a bar to draw, the sweep runs without its progress callback: a program
-            # with host callbacks is never stored in the persistent compilation cache
-            doc = run_roa(spec, progress=bar if bar.enabled else None)
-    finally:
-        bar.close()
+    doc = _with_bar(label, "initial conditions", lambda progress: run_roa(spec, progress=progress))
     doc["provenance"] = _provenance(args, hinf=doc["design"]["kind"] == "hinf")
     _write(out_dir, {
         "roa.json": json_bytes(doc),
@@ -175,18 +183,14 @@ def _cmd_volume(args) -> int:
         overrides.append(f"volume.samples={args.samples}")
     _setup_jax()
     from jaxacrobot.drivers import figures
-    from jaxacrobot.drivers.output import Progress, json_bytes
+    from jaxacrobot.drivers.output import json_bytes
     from jaxacrobot.drivers.volume import VolumeSpec, run_volume
     from jaxacrobot.spec import dump, to_toml
 
     spec = _load(VolumeSpec, args.config, overrides)
     _prefetch_provenance()
-    bar = Progress(f"volume {spec.name or args.config}", unit="samples")
-    try:
-        with _usage_errors(ValueError):
-            doc = run_volume(spec, progress=bar if bar.enabled else None)
-    finally:
-        bar.close()
+    doc = _with_bar(f"volume {spec.name or args.config}", "samples",
+                    lambda progress: run_volume(spec, progress=progress))
     doc["provenance"] = _provenance(args, hinf=doc["design"]["kind"] == "hinf")
     files = {"volume.json": json_bytes(doc), "volume_history.png": lambda path: figures.plot_volume_history(doc, path),
              "config.toml": to_toml(dump(spec)).encode()}

@@ -55,7 +55,7 @@ def main() -> None:
     from jaxacrobot.drivers.roa import reference, setup
     from jaxacrobot.drivers.volume import VolumeSpec
     from jaxacrobot.roa import DEFAULT_DT, Criteria, GridSpec, certify, make_grid, sweep
-    from jaxacrobot.roa.volume import volume
+    from jaxacrobot.roa.volume import round_size, volume
     from jaxacrobot.spec import load_toml
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -120,7 +120,7 @@ def main() -> None:
     kw = dict(dt=spec.sim.dt, criteria=spec.criteria, replicates=16, seed=spec.volume.seed,
               certificate=vref.certificate, q1_star=vref.q1_star, batch=args.batch)
     n = args.volume_samples // 16 * 16
-    volume(s.plant, s.controller, s.x_eq, spec.volume.box, samples=16 * max(1, min(n, args.batch) // 16), **kw)
+    volume(s.plant, s.controller, s.x_eq, spec.volume.box, samples=round_size(n, 16, args.batch), **kw)  # compiles
     t = time.perf_counter()
     vol = volume(s.plant, s.controller, s.x_eq, spec.volume.box, samples=n, **kw)
     vol_s = time.perf_counter() - t

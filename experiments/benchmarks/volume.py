@@ -46,7 +46,7 @@ def main() -> None:
 
     from jaxacrobot.drivers.roa import reference, setup
     from jaxacrobot.drivers.volume import VolumeSpec
-    from jaxacrobot.roa.volume import box_bounds, rqmc_fraction, volume
+    from jaxacrobot.roa.volume import box_bounds, round_size, rqmc_fraction, volume
     from jaxacrobot.spec import load_toml
     from jaxacrobot.sim.integrate import whole_steps
 
@@ -56,9 +56,8 @@ def main() -> None:
     opts = spec.volume
     kw = dict(dt=spec.sim.dt, criteria=spec.criteria, replicates=16, seed=opts.seed, certificate=ref.certificate,
               q1_star=ref.q1_star, batch=args.batch)
-    per_round = 16 * max(1, min(samples // 16, args.batch // 16))
-    t0 = time.perf_counter()
-    volume(s.plant, s.controller, s.x_eq, opts.box, samples=per_round, **kw)  # compiles the round's program
+    t0 = time.perf_counter()  # one round first: it compiles the rounds' program
+    volume(s.plant, s.controller, s.x_eq, opts.box, samples=round_size(samples, 16, args.batch), **kw)
     cold = time.perf_counter() - t0
     t0 = time.perf_counter()
     res = volume(s.plant, s.controller, s.x_eq, opts.box, samples=samples, **kw)

@@ -82,7 +82,7 @@ from jaxacrobot.distributed import is_writer, process_count, process_index
 from jaxacrobot.drivers import figures
 from jaxacrobot.drivers.output import Progress, json_bytes, write_outputs
 from jaxacrobot.drivers.roa import model_document
-from jaxacrobot.drivers.volume import VolumeOptions
+from jaxacrobot.drivers.volume import VolumeOptions, check_box_states
 from jaxacrobot.model.equilibria import SetPoint, equilibrium
 from jaxacrobot.model.params import AcrobotParams
 from jaxacrobot.model.plant import PlantSpec, make_plant
@@ -90,7 +90,7 @@ from jaxacrobot.model.presets import PRESETS
 from jaxacrobot.roa.certificate import certify
 from jaxacrobot.roa.grid import GridSpec, offsets_deg
 from jaxacrobot.roa.sweep import Criteria, SimOptions
-from jaxacrobot.roa.volume import box_bounds, sample_box, volume
+from jaxacrobot.roa.volume import sample_box, volume
 from jaxacrobot.spec import ConfigError, FieldError, dump, get_path, load_toml, replace_paths, to_toml
 from jaxacrobot.tune.objective import Constraint, Goal, HinfSynthesisOptions, Problem, realize
 from jaxacrobot.tune.optimize import OptimizerSpec, optimize, temperature_at, theta_of_row
@@ -239,10 +239,7 @@ class TuneSpec:
             raise FieldError("", "volume" if self.goal.kind == "volume" else "goal.kind",
                              "goal.kind = \"volume\" and a [volume] table go together")
         if self.volume is not None:
-            try:
-                box_bounds(self.volume.box, make_plant(self.model, self.plant.fidelity).state_names)
-            except ValueError as err:
-                raise FieldError("", f"volume.{str(err).split(':', 1)[0]}", str(err).split(": ", 1)[1]) from None
+            check_box_states(self.volume.box, make_plant(self.model, self.plant.fidelity).state_names)
         if robot and self.setpoint.q1_deg is None:
             raise FieldError("", "setpoint.q1_deg", "required for the robot (e.g. 45)")
         if robot and not 0.0 < self.setpoint.q1_deg < 90.0:
@@ -898,13 +895,11 @@ def run_method_tune(spec: TuneSpec, method: str, budget_s: float, seed: int) -> 
         d = _Designs(spec, problem).of_theta(res.theta)
         entry = _entry(spec, d, {})
         cache = _Cache(None)
-        if spec.volume is not None:
-            pass  # the volume estimates below
-        elif spec.goal.set_points_deg is None:
+        if spec.volume is None and spec.goal.set_points_deg is None:  # a volume: estimated below
             for step in spec.verify.grids_deg:
                 gname = _grid_name(step)
                 counts[gname] = _count(cache, spec, gname, d, spec.verify.grid(step))["count"]
-        else:  # the design placed at every set point, counted there, the counts summed
+        elif spec.goal.set_points_deg is not None:  # placed at every set point, counted there, summed
             by_set_point = []
             for q_deg, part in zip(spec.goal.set_points_deg, problem.parts):
                 dq = _Designs(spec, part).of_theta(res.theta)

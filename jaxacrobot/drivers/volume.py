@@ -34,7 +34,7 @@ from jaxacrobot.roa.sweep import sweep
 from jaxacrobot.roa.volume import VolumeBox, box_bounds, certified_set, velocity_slices, volume
 from jaxacrobot.spec import FieldError, dump
 
-__all__ = ["VolumeOptions", "VolumeSpec", "run_volume"]
+__all__ = ["VolumeOptions", "VolumeSpec", "run_volume", "check_box_states"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,12 +90,17 @@ class VolumeSpec(RoaSpec):
 
     def __post_init__(self):
         super().__post_init__()
-        names = self.plant.build(self.model).state_names
-        try:
-            box_bounds(self.volume.box, names)
-        except ValueError as err:
-            field = str(err).split(":", 1)[0]
-            raise FieldError("", f"volume.{field}", str(err).split(": ", 1)[1]) from None
+        check_box_states(self.volume.box, self.plant.build(self.model).state_names)
+
+
+def check_box_states(box: VolumeBox, state_names) -> None:
+    """Raise a :class:`~jaxacrobot.spec.FieldError` naming ``volume.FIELD`` when the ``[volume]``
+    box offsets a state the plant lacks (e.g. ``tau2_Nm`` on the 4-state plant)."""
+    try:
+        box_bounds(box, state_names)
+    except ValueError as err:
+        field, _, message = str(err).partition(": ")
+        raise FieldError("", f"volume.{field}", message) from None
 
 
 def run_volume(spec: VolumeSpec, *, progress=None) -> dict:
@@ -117,12 +122,11 @@ def run_volume(spec: VolumeSpec, *, progress=None) -> dict:
     if opts.slice_points:
         v = opts.slice_velocities_rad_s
         x0, d1, d2 = velocity_slices(s.x_eq, opts.q1_deg, opts.q2_deg, opts.slice_points, v)
-        n = x0.shape[2]
         out = sweep(s.plant, s.controller, x0.reshape(-1, x0.shape[-1]), dt=spec.sim.dt, criteria=spec.criteria,
                     certificate=ref.certificate, devices=spec.sim.devices or None, q1_star=ref.q1_star)
         conv = out.converged.reshape(len(v), len(v), len(d1), len(d2))
         slices = {"velocities_rad_s": list(v), "q1_offsets_deg": d1.tolist(), "q2_offsets_deg": d2.tolist(),
-                  "converged": conv.astype(int).tolist(), "counts": conv.reshape(len(v), len(v), n).sum(-1).tolist(),
+                  "converged": conv.astype(int).tolist(), "counts": conv.sum(axis=(2, 3)).tolist(),
                   "sweep_s": round(out.elapsed_s, 4)}
     cs = certified_set(ref.certificate, s.x_eq, opts.box, s.plant.state_names, seed=opts.seed)
     certified = None if cs is None else {
@@ -140,7 +144,7 @@ def run_volume(spec: VolumeSpec, *, progress=None) -> dict:
         "replicate_fractions": est.replicate_fractions.tolist(),
         "hits": est.hits,
         "seed": opts.seed,
-        "box": {k: v for k, v in dump(opts.box).items()},
+        "box": dump(opts.box),
         "estimator": "randomized QMC: scrambled Sobol' replicates, Student t 95 % interval",
         "history": [[int(h[0]), h[1], h[2], h[3]] for h in est.history],
         "certified_early": res.certified_early,

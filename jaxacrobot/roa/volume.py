@@ -31,7 +31,7 @@ from jaxacrobot.roa.sweep import Criteria, sweep
 from jaxacrobot.spec import FieldError
 
 __all__ = ["VolumeBox", "VolumeResult", "Estimate", "rqmc_fraction", "t_interval", "volume", "box_bounds",
-           "velocity_slices", "CertifiedSet", "certified_set", "SampleSet", "sample_box"]
+           "velocity_slices", "CertifiedSet", "certified_set", "SampleSet", "sample_box", "round_size"]
 
 #: the box's fields and the plant state each offsets, with the factor from the field's unit to the state's
 _AXES = (("q1_deg", 0, math.pi / 180.0), ("q2_deg", 1, math.pi / 180.0), ("q1dot_rad_s", 2, 1.0),
@@ -139,6 +139,20 @@ def _check_counts(samples, replicates, batch):
         raise ValueError(f"samples: expected a multiple of replicates ({replicates}), got {samples}")
 
 
+def round_size(samples: int, replicates: int, batch: int) -> int:
+    """Points per round of :func:`rqmc_fraction`: the next ``batch / replicates`` points of every
+    replicate (at least one each, at most all of them); the last round may be shorter."""
+    return replicates * max(1, min(samples // replicates, batch // replicates))
+
+
+def _draw(gen, n: int) -> np.ndarray:
+    """The next ``n`` points of a scrambled Sobol' sequence. A count that is not a power of 2
+    keeps the net's randomization and only loses its balance, so scipy's warning is dropped."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return gen.random(n)
+
+
 def rqmc_fraction(indicator: Callable[[np.ndarray], np.ndarray], lo, hi, *, samples: int, replicates: int = 16,
                   seed: int = 0, batch: int = 65536,
                   progress: Callable[[int, int], None] | None = None) -> Estimate:
@@ -161,16 +175,14 @@ def rqmc_fraction(indicator: Callable[[np.ndarray], np.ndarray], lo, hi, *, samp
     lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
     d = lo.shape[0]
     per = samples // replicates
-    block = max(1, min(per, batch // replicates))
+    block = round_size(samples, replicates, batch) // replicates
     gens = [qmc.Sobol(d, scramble=True, seed=np.random.default_rng(s))
             for s in np.random.SeedSequence(int(seed)).spawn(replicates)]
     hits = np.zeros(replicates, dtype=np.int64)
     done, history = 0, []
     while done < per:
         n = min(block, per - done)
-        with warnings.catch_warnings():  # a block that is not a power of 2 keeps the net's
-            warnings.simplefilter("ignore", UserWarning)  # randomization, only loses its balance
-            u = np.concatenate([g.random(n) for g in gens])
+        u = np.concatenate([_draw(g, n) for g in gens])
         pts = lo + u * (hi - lo)
         ok = np.asarray(indicator(pts), dtype=bool).reshape(replicates, n)
         hits += ok.sum(axis=1)
@@ -220,12 +232,13 @@ def volume(plant, controller, x_eq, box: VolumeBox, *, samples: int, dt: float, 
     x_eq = np.asarray(x_eq, dtype=float)
     idx, lo, hi = box_bounds(box, plant.state_names)
     _check_counts(samples, replicates, batch)
-    width = replicates * max(1, min(samples // replicates, batch // replicates))
+    width = round_size(samples, replicates, batch)
     spent = {"sweep_s": 0.0, "certified": 0, "rounds": 0}
 
     def indicator(pts):
-        x0 = np.tile(x_eq, (width, 1))
-        x0[:pts.shape[0], idx] += pts  # a short last round is padded with the set point
+        # every round one program's width: a short last round is padded with the set point
+        padded = np.concatenate([pts, np.zeros((width - pts.shape[0], pts.shape[1]))])
+        x0 = SampleSet(padded, idx).initial_states(x_eq)
         res = sweep(plant, controller, x0, dt=dt, criteria=criteria, certificate=certificate, devices=devices,
                     q1_star=q1_star)
         spent["sweep_s"] += res.elapsed_s
@@ -381,7 +394,4 @@ def sample_box(box: VolumeBox, state_names, samples: int, seed: int) -> SampleSe
         raise ValueError(f"samples: expected an integer >= 1, got {samples!r}")
     idx, lo, hi = box_bounds(box, state_names)
     gen = qmc.Sobol(len(idx), scramble=True, seed=np.random.default_rng(np.random.SeedSequence(int(seed))))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        u = gen.random(samples)
-    return SampleSet(lo + u * (hi - lo), idx)
+    return SampleSet(lo + _draw(gen, samples) * (hi - lo), idx)
