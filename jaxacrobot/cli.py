@@ -57,8 +57,11 @@ def _setup_jax(sweep_options: bool = True, host_devices: bool = True) -> None:
     jax.config.update("jax_enable_x64", True)
     if _CACHE[0]:
         from jaxacrobot.cache import enable_compilation_cache
+        from jaxacrobot.drivers import memo
 
-        enable_compilation_cache()
+        # deterministic results (certificates, rest points) are kept beside the programs, and
+        # like them not when the user's JAX_ENABLE_COMPILATION_CACHE=false turns caching off
+        memo.enable(enable_compilation_cache() is not None)
     if _CLUSTER[0] is not None:  # before the first computation: every device of every process
         from jaxacrobot.distributed import initialize
 
@@ -133,6 +136,7 @@ def _run_map(spec, out_dir, label: str, args) -> dict:
     from jaxacrobot.drivers.roa import run_roa
     from jaxacrobot.spec import dump, to_toml
 
+    figures.prefetch()
     doc = _with_bar(label, "initial conditions", lambda progress: run_roa(spec, progress=progress))
     doc["provenance"] = _provenance(args, hinf=doc["design"]["kind"] == "hinf")
     _write(out_dir, {
@@ -189,18 +193,46 @@ def _cmd_volume(args) -> int:
 
     spec = _load(VolumeSpec, args.config, overrides)
     _prefetch_provenance()
-    doc = _with_bar(f"volume {spec.name or args.config}", "samples",
-                    lambda progress: run_volume(spec, progress=progress))
-    doc["provenance"] = _provenance(args, hinf=doc["design"]["kind"] == "hinf")
-    files = {"volume.json": json_bytes(doc), "volume_history.png": lambda path: figures.plot_volume_history(doc, path),
-             "config.toml": to_toml(dump(spec)).encode()}
-    if doc["slices"] is not None:
-        files["volume_slices.png"] = lambda path: figures.plot_volume_slices(doc, path)
-    _write(args.out, files)
+    figures.prefetch()
+    samples_tmp = _samples_folder(args.out) if args.save_samples else None
+    try:
+        doc = _with_bar(f"volume {spec.name or args.config}", "samples",
+                        lambda progress: run_volume(spec, progress=progress, samples_dir=samples_tmp))
+        doc["provenance"] = _provenance(args, hinf=doc["design"]["kind"] == "hinf")
+        files = {"volume.json": json_bytes(doc),
+                 "volume_history.png": lambda path: figures.plot_volume_history(doc, path),
+                 "config.toml": to_toml(dump(spec)).encode()}
+        if doc["slices"] is not None:
+            files["volume_slices.png"] = lambda path: figures.plot_volume_slices(doc, path)
+        if samples_tmp is not None:  # the streamed files move into place with the others
+            for name in doc["sample_files"]["files"]:
+                files[f"samples/{name}"] = lambda path, src=samples_tmp / name: os.replace(src, path)
+        _write(args.out, files)
+    finally:
+        if samples_tmp is not None:
+            import shutil
+
+            shutil.rmtree(samples_tmp, ignore_errors=True)
     lo, hi = doc["ci95"]
     _say(f"{doc['name'] or 'volume'}: fraction {doc['fraction']:.4f} [{lo:.4f}, {hi:.4f}] (95 %) of the box, "
          f"{doc['samples']} samples ({doc['elapsed_s']:.1f} s)")
     return 0
+
+
+def _samples_folder(out_dir):
+    """A temporary folder beside ``--out`` that per-sample files stream into (process 0 only;
+    None on the others), moved into ``--out/samples/`` with the other outputs."""
+    import tempfile
+
+    from jaxacrobot.distributed import is_writer
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out: {out} exists and is not a directory")
+    if not is_writer():
+        return None
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return Path(tempfile.mkdtemp(prefix=f".{out.name}.samples-", dir=out.parent))
 
 
 def _cmd_response(args) -> int:
@@ -464,6 +496,8 @@ def _build_parser() -> argparse.ArgumentParser:
     vol.add_argument("config", help="ROA config with a [volume] table, e.g. experiments/configs/volume_spong.toml")
     vol.add_argument("--out", required=True, help="output directory: volume.json, figures, config.toml")
     vol.add_argument("--samples", type=int, default=None, help="initial states in all (default: the config's)")
+    vol.add_argument("--save-samples", action="store_true",
+                     help="also write every sample's offsets and outcome to --out/samples/*.npy (streamed to disk)")
     vol.set_defaults(func=_cmd_volume)
 
     resp = with_set(sub.add_parser("response", help="Fig. 9-style time response of a config's closed loop to a push"))

@@ -562,3 +562,41 @@ def test_hinf_map_with_the_proven_certificate_equals_the_full_horizon(loops, cer
     np.testing.assert_array_equal(early.converged, full.converged)
     np.testing.assert_array_equal(early.diverged, full.diverged)
     assert early.certified.sum() > 0
+
+
+def test_a_kept_certificate_is_the_computed_one_and_other_inputs_miss(tmp_path, monkeypatch):
+    """drivers.memo: the CLI's result cache returns what the computation returns, field by field,
+    and a changed input or source file is another entry."""
+    import dataclasses
+
+    from jaxacrobot.drivers import memo
+    from jaxacrobot.drivers import roa as roa_driver
+
+    monkeypatch.setenv("JAXACROBOT_CACHE_DIR", str(tmp_path))
+    spec = load_toml(RoaSpec, paper_configs_dir() / "fig3_wheel_r0.625.toml")
+    s = setup(spec)
+    fresh = roa_driver.reference(spec, s)  # memo off: computed
+    monkeypatch.setattr(memo, "_ON", [True])
+    first = roa_driver.reference(spec, s)  # computed and kept
+    calls = []
+    monkeypatch.setattr(roa_driver, "certify", lambda *a, **k: calls.append("certify"))
+    monkeypatch.setattr(roa_driver, "rest_point", lambda *a, **k: calls.append("rest"))
+    kept = roa_driver.reference(spec, s)  # loaded
+    assert calls == []
+    for got in (first, kept):
+        # every leaf of the certificate (its proof too), bit for bit
+        want, tree = jax.tree.flatten(fresh.certificate)
+        have, tree_got = jax.tree.flatten(got.certificate)
+        assert tree_got == tree and len(have) == len(want)
+        for a, b in zip(want, have):
+            a, b = np.asarray(a), np.asarray(b)
+            assert a.dtype == b.dtype and a.shape == b.shape
+            assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
+        assert got.rest == fresh.rest and got.use_rest == fresh.use_rest and got.q1_star == fresh.q1_star
+    other = dataclasses.replace(spec, criteria=dataclasses.replace(spec.criteria, tolerance_deg=4.0))
+    roa_driver.reference(other, s)  # another tolerance: the rest point kept, the certificate not
+    assert calls == ["certify"]
+    monkeypatch.setattr(memo, "source_hash", lambda: "edited")
+    calls.clear()
+    roa_driver.reference(spec, s)  # the same inputs under other source files: computed again
+    assert calls == ["rest", "certify"]

@@ -94,7 +94,7 @@ def _roa(tmp_path, name, env, *flags):
                           *flags], capture_output=True, text=True, env=env)
     assert run.returncode == 0, run.stderr[-2000:]
     doc = json.loads((out / "roa.json").read_text())
-    return doc["count"], doc["converged"]
+    return doc["count"], doc["converged"], doc["certificate"], doc["closed_loop_equilibrium"]
 
 
 def test_the_command_keeps_its_programs_in_the_persistent_cache(tmp_path):
@@ -109,9 +109,12 @@ def test_the_command_keeps_its_programs_in_the_persistent_cache(tmp_path):
     warm = _roa(tmp_path, "warm", env)
     assert warm == cold  # a loaded program computes what a compiled one does
     assert sorted(p.name for p in xla.iterdir()) == stored  # nothing compiled again
+    kept = {kind: sorted(p.name for p in (tmp_path / "cache" / "results" / kind).iterdir())
+            for kind in ("certificate", "rest_point")}
+    assert all(len(v) == 1 for v in kept.values())  # the warm command loaded them (drivers.memo)
     # --no-cache neither reads nor writes it; the user's own JAX setting wins over ours
     none = _roa(tmp_path, "none", {**env, "JAXACROBOT_CACHE_DIR": str(tmp_path / "other")}, "--no-cache")
-    assert none == cold and not (tmp_path / "other" / "xla").exists()
+    assert none == cold and not (tmp_path / "other" / "xla").exists() and not (tmp_path / "other" / "results").exists()
     mine = _roa(tmp_path, "mine", {**env, "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "mine_xla")})
     assert mine == cold and any((tmp_path / "mine_xla").iterdir())
     assert sorted(p.name for p in xla.iterdir()) == stored

@@ -61,7 +61,8 @@ def test_no_fragile_cells_on_the_paper_map_and_none_without_the_check():
     doc = run_roa(spec)
     assert doc["fragile_count"] == 0 and doc["count_range"] == [doc["count"], doc["count"]]
     off = run_roa(dataclasses.replace(spec, sim=SimOptions(fragility_rad=0.0)))
-    assert off["fragile"] is None and off["count_range"] is None and off["fragility_s"] is None
+    assert off["fragile"] is None and off["count_range"] is None
+    assert off["runs"] == 49 and doc["runs"] == 3 * 49  # the reruns ran in the nominal sweep
     assert off["converged"] == doc["converged"]
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from jaxacrobot.drivers import provenance
+from jaxacrobot.drivers import memo, provenance
 
 ROOT = Path(__file__).parents[1]
 RESULTS = ROOT / "experiments" / "results"
@@ -103,7 +103,7 @@ def test_a_result_records_the_cached_fingerprint_and_none_when_not_asked(tmp_pat
 def test_the_cache_key_follows_the_source(tmp_path, monkeypatch):
     key = provenance._cache_key()
     assert key == provenance._cache_key()
-    monkeypatch.setattr(provenance, "source_hash", lambda: "another")
+    monkeypatch.setattr(memo, "source_hash", lambda: "another")
     assert provenance._cache_key() != key
 
 

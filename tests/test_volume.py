@@ -11,6 +11,7 @@ import json
 import math
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,8 @@ import pytest
 
 from jaxacrobot.roa import make_grid, sweep
 from jaxacrobot.roa.grid import GridSpec
-from jaxacrobot.roa.volume import VolumeBox, box_bounds, rqmc_fraction, t_interval, velocity_slices, volume
+from jaxacrobot.roa.volume import (SampleStore, VolumeBox, box_bounds, rqmc_fraction, t_interval, velocity_slices,
+                                   volume)
 from jaxacrobot.spec import ConfigError, load_toml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -140,6 +142,43 @@ def test_volume_against_plain_monte_carlo(spong):
     assert est.ci95[0] <= mc + half and mc - half <= est.ci95[1], (est.fraction, est.ci95, mc, half)
 
 
+def test_sample_store_keeps_every_outcome_on_disk(spong, tmp_path):
+    from scipy.stats import qmc
+
+    plant, ctrl, x_eq, cert = spong
+    store = SampleStore(tmp_path / "s", BOX, plant.state_names, 8, 64)
+    res = volume(plant, ctrl, x_eq, BOX, samples=512, replicates=8, seed=3, dt=DT, certificate=cert, batch=128,
+                 store=store)
+    assert res.rounds == 4
+    info = store.close()
+    assert info["shape"] == [8, 64] and info["written_per_replicate"] == 64
+    assert info["states"] == ["q1_deg", "q2_deg", "q1dot_rad_s", "q2dot_rad_s"]
+    off = np.load(tmp_path / "s" / "offsets.npy")
+    conv = np.load(tmp_path / "s" / "converged.npy")
+    div, dec = np.load(tmp_path / "s" / "diverged.npy"), np.load(tmp_path / "s" / "decided_s.npy")
+    assert off.shape == (8, 64, 4) and conv.dtype == bool and not np.any(conv & div)
+    assert np.array_equal(conv.mean(axis=1), res.estimate.replicate_fractions)
+    assert np.all((dec >= 0) & (dec <= 20.0 + 1e-9))
+    # the stored offsets are the replicates' scrambled Sobol' points, drawn here with scipy directly
+    lo = np.array([BOX.q1_deg[0], BOX.q2_deg[0], BOX.q1dot_rad_s[0], BOX.q2dot_rad_s[0]])
+    hi = np.array([BOX.q1_deg[1], BOX.q2_deg[1], BOX.q1dot_rad_s[1], BOX.q2dot_rad_s[1]])
+    for r, ss in enumerate(np.random.SeedSequence(3).spawn(8)):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # (scipy warns when a draw breaks the balance)
+            u = qmc.Sobol(4, scramble=True, seed=np.random.default_rng(ss)).random(64)
+        np.testing.assert_allclose(off[r], lo + u * (hi - lo), rtol=0, atol=1e-12)
+    # rerun from the stored offsets in one sweep of another size: the same outcomes
+    x0 = np.tile(x_eq, (512, 1))
+    x0[:, :4] += off.reshape(-1, 4) * np.array([math.pi / 180, math.pi / 180, 1.0, 1.0])
+    again = sweep(plant, ctrl, x0, dt=DT, certificate=cert)
+    assert np.array_equal(again.converged.reshape(8, 64), conv)
+    with pytest.raises(ValueError, match="folder"):
+        SampleStore(tmp_path / "s", BOX, plant.state_names, 8, 64)
+    with pytest.raises(ValueError, match="store"):
+        volume(plant, ctrl, x_eq, BOX, samples=256, replicates=8, dt=DT, store=SampleStore(
+            tmp_path / "t", BOX, plant.state_names, 8, 64))
+
+
 def test_velocity_slice_at_zero_is_the_paper_grid_and_others_match_numpy(spong):
     plant, ctrl, x_eq, cert = spong
     x0, d1, d2 = velocity_slices(x_eq, (-180.0, 180.0), (-180.0, 180.0), 37, [0.0, 1.0])
@@ -176,12 +215,17 @@ def test_roa_velocity_flag(tmp_path):
 def test_volume_command(tmp_path):
     cfg = str(CONFIGS / "volume_spong.toml")
     run = subprocess.run([sys.executable, "-m", "jaxacrobot", "volume", cfg, "--out", str(tmp_path / "vol"),
-                          "--samples", "1024", "--set", "volume.replicates=8", "--set", "volume.slice_points=5"],
-                         capture_output=True, text=True, timeout=900)
+                          "--samples", "1024", "--set", "volume.replicates=8", "--set", "volume.slice_points=5",
+                          "--save-samples"], capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr[-2000:]
     out = tmp_path / "vol"
     doc = json.loads((out / "volume.json").read_text())
-    assert {p.name for p in out.iterdir()} == {"volume.json", "volume_history.png", "volume_slices.png", "config.toml"}
+    assert {p.name for p in out.iterdir()} == {"volume.json", "volume_history.png", "volume_slices.png", "config.toml",
+                                               "samples"}
+    assert [p.name for p in tmp_path.iterdir()] == ["vol"]  # the streamed files' temporary folder is gone
+    conv = np.load(out / "samples" / "converged.npy")
+    assert conv.shape == (8, 128) and doc["sample_files"]["shape"] == [8, 128]
+    assert np.array_equal(conv.mean(axis=1), doc["replicate_fractions"])
     assert doc["samples"] == 1024 and doc["replicates"] == 8 and len(doc["replicate_fractions"]) == 8
     assert doc["ci95"][0] <= doc["fraction"] <= doc["ci95"][1]
     assert doc["fraction"] == pytest.approx(np.mean(doc["replicate_fractions"]))
@@ -224,6 +268,27 @@ def test_gpu_script_dry_run(tmp_path):
 
 
 # ------------------------------------------------------------------ the proven inner estimate
+
+
+@pytest.mark.parametrize("velocities", [(0.0, 0.0), (0.02, -0.03)])
+def test_map_section_is_the_proven_set_in_the_map_plane(spong, velocities):
+    """roa.json's ``certificate.section`` against V evaluated directly on the full closed-loop state."""
+    from jaxacrobot.drivers.roa import map_section
+
+    plant, ctrl, x_eq, cert = spong
+    sec = map_section(cert, x_eq, velocities)
+    S, c, level = np.asarray(sec["S"]), np.asarray(sec["center_rad"]), sec["level"]
+    assert level > 0
+    half = np.sqrt(level * np.diag(np.linalg.inv(S)))
+    y = c + np.random.default_rng(1).uniform(-1.5, 1.5, size=(4000, 2)) * half
+    xi = np.zeros((4000, cert.P.shape[0]))
+    xi[:, :4] = x_eq
+    xi[:, :2] += y
+    xi[:, 2:4] += velocities
+    d = xi - cert.xi_eq
+    direct = np.einsum("bi,ij,bj->b", d, cert.P, d) <= cert.proven_level
+    section = np.einsum("bi,ij,bj->b", y - c, S, y - c) <= level
+    assert 0 < direct.sum() < 4000 and np.array_equal(direct, section)
 
 
 def test_certified_set_volume_and_interior(spong):

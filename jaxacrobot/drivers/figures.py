@@ -2,9 +2,14 @@
 
 Every function takes the JSON-ready documents or results a driver produced and writes a PNG
 (``path``); matplotlib is imported on first use, so drivers that draw nothing never load it.
+A command that will draw calls :func:`prefetch` first: the import then runs in a thread while
+the sweep computes (XLA releases the GIL), instead of after it.
 """
 
 from __future__ import annotations
+
+import math
+import threading
 
 import numpy as np
 
@@ -12,7 +17,12 @@ from jaxacrobot.control.designs import HinfSynthesis
 from jaxacrobot.control.hinf import frequency_response, lower_lft
 
 __all__ = ["plot_map", "plot_response", "plot_responses", "plot_history", "plot_counts", "bode_weights",
-           "bode_closed_loop", "closed_loop_curves", "plot_volume_slices", "plot_volume_history"]
+           "bode_closed_loop", "closed_loop_curves", "plot_volume_slices", "plot_volume_history", "prefetch"]
+
+
+def prefetch() -> None:
+    """Import matplotlib (Agg) in a daemon thread; the first figure waits for it if needed."""
+    threading.Thread(target=_pyplot, name="jaxacrobot-matplotlib", daemon=True).start()
 
 
 def _pyplot():
@@ -25,7 +35,8 @@ def _pyplot():
 
 
 def plot_map(doc: dict, path=None, ax=None):
-    """Hollow diamonds on converged cells, red crosses on fragile cells, a solid diamond at the set point.
+    """Hollow diamonds on converged cells, red crosses on fragile cells, a solid diamond at the set point,
+    and the certificate's proven set in the map's plane (red outline; ``certificate.section``).
 
     Args:
         doc: an ``roa.json`` document (see :func:`jaxacrobot.drivers.roa.run_roa`).
@@ -55,6 +66,15 @@ def plot_map(doc: dict, path=None, ax=None):
         ax.scatter(q1s + d1[fi], q2s + d2[fj], marker="x", s=size, c="tab:red", linewidths=0.9,
                    label=f"fragile ({len(fi)}: count {lo}-{hi})")
     ax.scatter([q1s], [q2s], marker="D", s=size * 1.6, c="k", label="set point")
+    sec = (doc.get("certificate") or {}).get("section")
+    if sec is not None and sec["level"] > 0:
+        # (y - center)^T S (y - center) = level, y the angle offsets (rad): L^T-scaled unit circle
+        t = np.linspace(0.0, 2.0 * np.pi, 241)
+        L = np.linalg.cholesky(np.asarray(sec["S"]))
+        y = np.asarray(sec["center_rad"])[:, None] + math.sqrt(sec["level"]) * np.linalg.solve(
+            L.T, np.stack([np.cos(t), np.sin(t)]))
+        ax.plot(q1s + np.degrees(y[0]), q2s + np.degrees(y[1]), "-", color="tab:red", lw=1.0,
+                label="proven set (certificate)", zorder=3)
     ax.set_xlim(q1s + d1[0] - 10, q1s + d1[-1] + 10)
     ax.set_ylim(q2s + d2[0] - 10, q2s + d2[-1] + 10)
     ax.set_xlabel("q1 (deg)")

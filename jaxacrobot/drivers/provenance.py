@@ -37,7 +37,6 @@ import functools
 import hashlib
 import json
 import os
-import platform
 import subprocess
 import sys
 from pathlib import Path
@@ -49,6 +48,8 @@ import numpy as np
 from jaxacrobot import __version__, xla
 from jaxacrobot.cache import cache_dir
 from jaxacrobot.control.designs import LQR, Gains, Hinf, paper_lqr
+from jaxacrobot.drivers import memo
+from jaxacrobot.drivers.memo import BLAS_THREAD_VARIABLES, source_hash
 from jaxacrobot.drivers.roa import RoaSpec, setup
 from jaxacrobot.model.equilibria import SetPoint
 from jaxacrobot.model.plant import PlantSpec
@@ -121,36 +122,15 @@ def compute_fingerprint() -> str:
     return parts["dynamics"].hexdigest()[:16] + "." + parts["hinf"].hexdigest()[:16]
 
 
-def source_hash() -> str:
-    """A hash of the package's source files (every ``.py`` under ``jaxacrobot/``)."""
-    h = hashlib.sha256()
-    for path in sorted(_PACKAGE.rglob("*.py")):
-        h.update(str(path.relative_to(_PACKAGE)).encode())
-        h.update(path.read_bytes())
-    return h.hexdigest()[:16]
-
-
-#: environment variables that set the BLAS thread count; the H-infinity fingerprint depends on it
-BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-def _versions() -> dict:
-    import jaxlib
-    import scipy
-
-    return {"jax": jax.__version__, "jaxlib": jaxlib.__version__, "numpy": np.__version__, "scipy": scipy.__version__}
-
-
 def _child_flags() -> str:
     """``XLA_FLAGS`` as the child's CLI configuration will set them (settings present win)."""
     return xla.merged_flags(os.environ.get("XLA_FLAGS", ""), xla.cpu_cores(), options=True)
 
 
 def _cache_key() -> str:
-    key = {"source": source_hash(), **_versions(), "xla_flags": _child_flags(),
-           "machine": platform.machine(), "processor": platform.processor(), "cores": os.cpu_count(),
-           # the LAPACK behind jaxlib's CPU kernels (scipy's OpenBLAS) rounds differently per thread count
-           "blas_threads": {k: os.environ.get(k) for k in BLAS_THREAD_VARIABLES}}
+    # the LAPACK behind jaxlib's CPU kernels (scipy's OpenBLAS) rounds differently per thread count,
+    # so the BLAS thread settings are part of the environment (memo.environment_key)
+    key = memo.environment_key(_child_flags())
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:24]
 
 

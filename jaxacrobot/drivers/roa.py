@@ -44,16 +44,18 @@ import numpy as np
 
 from jaxacrobot.control.controllers import Controller, to_dict
 from jaxacrobot.control.designs import LQR, Design, Hinf, design_hinf, hinf_controller
+from jaxacrobot.drivers import memo
 from jaxacrobot.model.equilibria import SetPoint
 from jaxacrobot.model.params import AcrobotParams
 from jaxacrobot.model.plant import Plant, PlantSpec, make_plant
 from jaxacrobot.model.presets import PRESETS
 from jaxacrobot.roa.certificate import certify
-from jaxacrobot.roa.fragile import count_range, fragile_cells
+from jaxacrobot.roa.fragile import compare, count_range, perturbed
 from jaxacrobot.roa.grid import GridSpec, make_grid
 from jaxacrobot.roa.rest import rest_point
 from jaxacrobot.roa.response import push_response
 from jaxacrobot.roa.sweep import Criteria, SimOptions, compile_ahead, sweep
+from jaxacrobot.roa.volume import proven_section
 from jaxacrobot.sim.integrate import whole_steps
 from jaxacrobot.spec import FieldError, dump
 
@@ -164,14 +166,28 @@ def reference(spec: RoaSpec, s: Setup) -> Reference:
     against the set point when there is none (recorded as ``reference_used``); a neutral mode (the
     pneumatic plant's conserved air mass) counts as stable.
     """
-    rest = rest_point(s.plant, s.controller, s.x_eq)
+    # both are deterministic in their inputs: a command with the result cache on loads them
+    # when this code computed them before on this machine (drivers.memo)
+    rest = memo.cached("rest_point", (s.plant, s.controller, s.x_eq),
+                       lambda: rest_point(s.plant, s.controller, s.x_eq))
     use_rest = spec.criteria.reference == "rest" and rest["found"] and rest["max_real_eig"] < 1e-8
     xi_ref = np.asarray(rest["xi"]) if use_rest else None
     cert = None
     if spec.sim.early_retirement:
-        cert = certify(s.plant, s.controller, s.x_eq, dt=spec.sim.dt, tolerance_deg=spec.criteria.tolerance_deg,
-                       xi_eq=xi_ref)
+        dt, tol = spec.sim.dt, spec.criteria.tolerance_deg
+        cert = memo.cached("certificate", (s.plant, s.controller, s.x_eq, dt, tol, xi_ref),
+                           lambda: certify(s.plant, s.controller, s.x_eq, dt=dt, tolerance_deg=tol, xi_eq=xi_ref))
     return Reference(rest, use_rest, cert, None if xi_ref is None else float(xi_ref[0]))
+
+
+def map_section(cert, x_eq, velocities) -> dict:
+    """The certificate's proven set in a map's (q1, q2) plane (the map's velocities, the other
+    states at the set point): ``(y - center)^T S (y - center) <= level`` in the angle offsets
+    ``y`` (rad) from the set point; empty when ``level <= 0``."""
+    x = np.array(x_eq, dtype=float)
+    x[2:4] += np.asarray(velocities, dtype=float)
+    center, S, level = proven_section(cert, x, [0, 1])
+    return {"center_rad": center.tolist(), "S": S.tolist(), "level": level}
 
 
 def model_document(p: AcrobotParams) -> dict:
@@ -201,46 +217,37 @@ def run_roa(spec: RoaSpec, *, progress=None, controller: Controller | None = Non
     grid = make_grid(x_eq, spec.grid)
     criteria = spec.criteria
     devices = spec.sim.devices or None
-    # the sweep's program compiles in the background while the rest point and the
-    # certificate are computed (it depends on shapes, not on their values)
-    compile_ahead(plant, ctrl, grid.x0, dt=spec.sim.dt, criteria=criteria, devices=devices,
-                  progress=progress is not None)
-    if spec.sim.fragility_rad > 0:  # the reruns' program (twice the initial conditions)
-        compile_ahead(plant, ctrl, np.concatenate([grid.x0, grid.x0]), dt=spec.sim.dt, criteria=criteria,
-                      devices=devices, progress=progress is not None)
-    ref = reference(spec, s)
-    rest, use_rest, cert, q1_star = ref.rest, ref.use_rest, ref.certificate, ref.q1_star
     delta = spec.sim.fragility_rad
     n = grid.x0.shape[0]
-    share = 3 if delta > 0 else 1  # the fragility check sweeps twice as many runs again
-
-    def part(offset):
-        return None if progress is None else (lambda done, _total: progress(offset + done, share * n))
-
-    res = sweep(plant, ctrl, grid.x0, dt=spec.sim.dt, criteria=criteria, certificate=cert, devices=devices,
-                progress=part(0), q1_star=q1_star)
-    conv = res.converged.reshape(grid.shape)
-    frag = None
-    if delta > 0:
-        frag = fragile_cells(plant, ctrl, grid.x0, res.converged, delta=delta, dt=spec.sim.dt, criteria=criteria,
-                             certificate=cert, devices=devices, q1_star=q1_star, progress=part(n))
+    # one sweep runs the nominal initial conditions and, with a fragility check, the perturbed
+    # reruns beside them (a run's outcome does not depend on the runs beside it): one program
+    x0 = np.concatenate([grid.x0, perturbed(grid.x0, delta)]) if delta > 0 else grid.x0
+    # its program compiles in the background while the rest point and the certificate are
+    # computed (it depends on shapes, not on their values)
+    compile_ahead(plant, ctrl, x0, dt=spec.sim.dt, criteria=criteria, devices=devices, progress=progress is not None)
+    ref = reference(spec, s)
+    rest, use_rest, cert, q1_star = ref.rest, ref.use_rest, ref.certificate, ref.q1_star
+    res = sweep(plant, ctrl, x0, dt=spec.sim.dt, criteria=criteria, certificate=cert, devices=devices,
+                progress=progress, q1_star=q1_star)
+    conv = res.converged[:n].reshape(grid.shape)
+    frag = compare(res.converged[:n], res.converged[n:], delta, res.elapsed_s) if delta > 0 else None
     return {
         "name": spec.name,
         "q1_offsets_deg": grid.q1_offsets_deg.tolist(),
         "q2_offsets_deg": grid.q2_offsets_deg.tolist(),
         "converged": conv.astype(int).tolist(),
-        "diverged": res.diverged.reshape(grid.shape).astype(int).tolist(),
-        "decided_s": np.round(res.decided_s.reshape(grid.shape), 6).tolist(),
+        "diverged": res.diverged[:n].reshape(grid.shape).astype(int).tolist(),
+        "decided_s": np.round(res.decided_s[:n].reshape(grid.shape), 6).tolist(),
         "count": int(conv.sum()),
         "total": int(conv.size),
         "velocities_rad_s": list(spec.grid.velocities),
         "fragile": None if frag is None else frag.fragile.reshape(grid.shape).astype(int).tolist(),
         "fragile_count": None if frag is None else int(frag.fragile.sum()),
-        "count_range": None if frag is None else list(count_range(res.converged, frag.fragile)),
-        "certified_early": int(res.certified.sum()),
+        "count_range": None if frag is None else list(count_range(res.converged[:n], frag.fragile)),
+        "certified_early": int(res.certified[:n].sum()),
         "elapsed_s": round(time.perf_counter() - t0, 4),
         "sweep_s": round(res.elapsed_s, 4),
-        "fragility_s": None if frag is None else round(frag.elapsed_s, 4),
+        "runs": int(x0.shape[0]),
         "devices": res.devices,
         "backend": jax.default_backend(),
         "model": model_document(spec.model),
@@ -251,7 +258,8 @@ def run_roa(spec: RoaSpec, *, progress=None, controller: Controller | None = Non
         "criteria": {**dump(criteria), "reference_used": "rest" if use_rest else "set_point"},
         "sim": {**dump(spec.sim), "integrator": "rk4", "dtype": "float64"},
         "certificate": None if cert is None else {"level": cert.level, "proven_level": cert.proven_level,
-                                                  "samples": cert.samples},
+                                                  "samples": cert.samples,
+                                                  "section": map_section(cert, x_eq, spec.grid.velocities)},
         "set_point_deg": [math.degrees(x_eq[0]), math.degrees(x_eq[1])],
         "closed_loop_equilibrium": {k: v for k, v in rest.items() if k != "xi"},
     }

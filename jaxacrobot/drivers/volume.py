@@ -31,7 +31,7 @@ import numpy as np
 from jaxacrobot.control.controllers import to_dict
 from jaxacrobot.drivers.roa import RoaSpec, design_document, model_document, reference, setup
 from jaxacrobot.roa.sweep import sweep
-from jaxacrobot.roa.volume import VolumeBox, box_bounds, certified_set, velocity_slices, volume
+from jaxacrobot.roa.volume import SampleStore, VolumeBox, box_bounds, certified_set, velocity_slices, volume
 from jaxacrobot.spec import FieldError, dump
 
 __all__ = ["VolumeOptions", "VolumeSpec", "run_volume", "check_box_states"]
@@ -103,20 +103,25 @@ def check_box_states(box: VolumeBox, state_names) -> None:
         raise FieldError("", f"volume.{field}", message) from None
 
 
-def run_volume(spec: VolumeSpec, *, progress=None) -> dict:
+def run_volume(spec: VolumeSpec, *, progress=None, samples_dir=None) -> dict:
     """Estimate the experiment's basin volume; returns the ``volume.json`` document.
 
     Args:
         spec: the experiment.
         progress: optional ``progress(done, total)`` over the samples (host side).
+        samples_dir: a folder that receives every sample's offsets and outcome as they run
+            (:class:`~jaxacrobot.roa.volume.SampleStore`; ``volume.json``'s ``sample_files``).
     """
     t0 = time.perf_counter()
     s = setup(spec)
     ref = reference(spec, s)
     opts = spec.volume
+    store = None if samples_dir is None else SampleStore(samples_dir, opts.box, s.plant.state_names, opts.replicates,
+                                                         opts.samples // opts.replicates)
     res = volume(s.plant, s.controller, s.x_eq, opts.box, samples=opts.samples, dt=spec.sim.dt,
                  criteria=spec.criteria, replicates=opts.replicates, seed=opts.seed, certificate=ref.certificate,
-                 devices=spec.sim.devices or None, q1_star=ref.q1_star, batch=opts.batch, progress=progress)
+                 devices=spec.sim.devices or None, q1_star=ref.q1_star, batch=opts.batch, progress=progress,
+                 store=store)
     est = res.estimate
     slices = None
     if opts.slice_points:
@@ -152,6 +157,7 @@ def run_volume(spec: VolumeSpec, *, progress=None) -> dict:
         "sweep_s": round(res.sweep_s, 4),
         "elapsed_s": round(time.perf_counter() - t0, 4),
         "slices": slices,
+        "sample_files": None if store is None else store.close(),
         "certified": certified,
         "model": model_document(spec.model),
         "plant": {**dump(spec.plant), "states": int(s.x_eq.shape[0]), "x_eq": np.asarray(s.x_eq).tolist()},

@@ -5,8 +5,10 @@ Near the edge of a basin the closed loop is chaotic: two runs that start 1e-9 ra
 multiply-add differently on another machine) can end one balanced and one tumbling. A map
 whose count moves by a cell or two under such a change is not wrong, but its count is only
 known to within those cells. :func:`fragile_cells` reruns the sweep from the initial
-conditions moved by ``delta`` in ``q1`` and, separately, in ``q2``, and marks every cell
-whose converged flag differs in either run from the nominal one. The honest count of a map
+conditions moved by ``delta`` in ``q1`` and, separately, in ``q2`` (:func:`perturbed`), and
+marks every cell whose converged flag differs in either run from the nominal one
+(:func:`compare`). A driver that sweeps the nominal and the moved initial conditions in one
+call (each run's outcome does not depend on the runs beside it) uses the two halves. The honest count of a map
 is then the range :func:`count_range` gives: from every fragile converged cell lost to every
 fragile unconverged cell won.
 
@@ -23,7 +25,7 @@ import numpy as np
 
 from jaxacrobot.roa.sweep import Criteria, sweep
 
-__all__ = ["Fragility", "fragile_cells", "count_range"]
+__all__ = ["Fragility", "fragile_cells", "perturbed", "compare", "count_range"]
 
 
 class Fragility(NamedTuple):
@@ -65,19 +67,42 @@ def fragile_cells(plant, controller, x0s, converged, *, delta: float, dt: float,
     """
     x0s = np.asarray(x0s, dtype=float)
     converged = np.asarray(converged, dtype=bool)
-    if not (np.isfinite(delta) and delta > 0):
-        raise ValueError(f"delta: expected a perturbation > 0 (rad), got {delta!r}")
     if x0s.ndim != 2 or converged.shape != (x0s.shape[0],):
         raise ValueError(f"converged: expected shape ({x0s.shape[0]},) to match x0s {x0s.shape}, "
                          f"got {converged.shape}")
+    moved = perturbed(x0s, delta)
+    res = sweep(plant, controller, moved, dt=dt, criteria=criteria, certificate=certificate, devices=devices,
+                progress=progress, q1_star=q1_star)
+    return compare(converged, res.converged, delta, res.elapsed_s)
+
+
+def perturbed(x0s, delta: float) -> np.ndarray:
+    """(2 N, n) the initial conditions moved by ``delta`` in ``q1`` (first N) and in ``q2`` (last N).
+
+    Raises:
+        ValueError: ``delta`` is not > 0, or ``x0s`` is not (N, n) with n >= 2.
+    """
+    x0s = np.asarray(x0s, dtype=float)
+    if not (np.isfinite(delta) and delta > 0):
+        raise ValueError(f"delta: expected a perturbation > 0 (rad), got {delta!r}")
+    if x0s.ndim != 2 or x0s.shape[1] < 2:
+        raise ValueError(f"x0s: expected initial states (N, n) with n >= 2, got shape {x0s.shape}")
     n = x0s.shape[0]
     moved = np.concatenate([x0s, x0s])
     moved[:n, 0] += delta
     moved[n:, 1] += delta
-    res = sweep(plant, controller, moved, dt=dt, criteria=criteria, certificate=certificate, devices=devices,
-                progress=progress, q1_star=q1_star)
-    c1, c2 = res.converged[:n], res.converged[n:]
-    return Fragility((c1 != converged) | (c2 != converged), c1, c2, float(delta), res.elapsed_s)
+    return moved
+
+
+def compare(converged, converged_moved, delta: float, elapsed_s: float) -> Fragility:
+    """The :class:`Fragility` of the nominal flags (N,) against the reruns' (2 N,) of :func:`perturbed`."""
+    converged = np.asarray(converged, dtype=bool)
+    moved = np.asarray(converged_moved, dtype=bool)
+    n = converged.shape[0]
+    if moved.shape != (2 * n,):
+        raise ValueError(f"converged_moved: expected shape ({2 * n},) for {n} nominal runs, got {moved.shape}")
+    c1, c2 = moved[:n], moved[n:]
+    return Fragility((c1 != converged) | (c2 != converged), c1, c2, float(delta), float(elapsed_s))
 
 
 def count_range(converged, fragile) -> tuple[int, int]:

@@ -32,21 +32,39 @@ def rest_point(plant, controller, x_eq, *, iters: int = 30) -> dict:
         ``x_eq``; ``xi`` the rest state ``[x, z]``; NaN / None when Newton does not converge
         to a residual below 1e-9).
     """
-    F = jax.jit(closed_loop(plant, controller))
-    J = jax.jit(jax.jacfwd(F))
-    x_eq = np.asarray(x_eq)
-    xi = jnp.concatenate([jnp.asarray(x_eq), jnp.zeros(controller.state_size, dtype=jnp.asarray(x_eq).dtype)])
-    for _ in range(iters):
-        r = F(xi)
-        if not bool(jnp.all(jnp.isfinite(r))):
-            break
-        if float(jnp.max(jnp.abs(r))) < 1e-11:
-            break
-        xi = xi - jnp.linalg.solve(J(xi), r)
-    found = bool(jnp.all(jnp.isfinite(F(xi)))) and float(jnp.max(jnp.abs(F(xi)))) < 1e-9
+    F = closed_loop(plant, controller)
+    x_eq = np.asarray(x_eq, dtype=float)
+    xi0 = np.concatenate([x_eq, np.zeros(controller.state_size)])
+    xi, r, J = _newton(F, iters)(xi0)  # one program: tracing and loading it is the cost
+    xi, r, J = np.asarray(xi), np.asarray(r), np.asarray(J)
+    found = bool(np.all(np.isfinite(r))) and float(np.max(np.abs(r))) < 1e-9
     if not found:
         return {"q1_offset_deg": math.nan, "q2_offset_deg": math.nan, "max_real_eig": math.nan, "found": False,
                 "xi": None}
-    eig = np.linalg.eigvals(np.asarray(J(xi)))
+    eig = np.linalg.eigvals(J)
     return {"q1_offset_deg": math.degrees(float(xi[0] - x_eq[0])), "q2_offset_deg": math.degrees(float(xi[1] - x_eq[1])),
-            "max_real_eig": float(np.max(eig.real)), "found": True, "xi": np.asarray(xi).tolist()}
+            "max_real_eig": float(np.max(eig.real)), "found": True, "xi": xi.tolist()}
+
+
+def _newton(F, iters: int):
+    """``xi0 -> (xi, F(xi), dF/dxi(xi))``: Newton steps until ``max |F| < 1e-11``, a non-finite
+    residual or ``iters`` steps."""
+    # nested programs: the field is traced once however often the loop's trace calls it or its
+    # Jacobian (the value stays F's own arithmetic, not that of the Jacobian's primal pass)
+    field = jax.jit(F)
+    jac = jax.jit(jax.jacfwd(field))
+
+    def run(xi0):
+        def cond(carry):
+            k, _, r = carry
+            return (k < iters) & jnp.all(jnp.isfinite(r)) & (jnp.max(jnp.abs(r)) >= 1e-11)
+
+        def body(carry):
+            k, xi, r = carry
+            xi = xi - jnp.linalg.solve(jac(xi), r)
+            return k + 1, xi, field(xi)
+
+        _, xi, r = jax.lax.while_loop(cond, body, (0, xi0, field(xi0)))
+        return xi, r, jac(xi)
+
+    return jax.jit(run)

@@ -13,7 +13,9 @@ replicates are independent, so the estimate is their mean and the 95 % interval 
 faster than plain Monte Carlo for the same samples, which the interval's width shows
 (``history``). Samples stream through the sweep in rounds of at most ``batch`` initial
 conditions (the next ``batch / R`` points of every replicate; one compiled program, the last
-round padded), so memory stays bounded whatever the number of samples.
+round padded), so memory stays bounded whatever the number of samples. A
+:class:`SampleStore` keeps every sample's outcome on disk as the rounds run (``.npy`` files
+written through memory maps), so a 1e7-sample run's per-sample results need no memory either.
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ from jaxacrobot.roa.sweep import Criteria, sweep
 from jaxacrobot.spec import FieldError
 
 __all__ = ["VolumeBox", "VolumeResult", "Estimate", "rqmc_fraction", "t_interval", "volume", "box_bounds",
-           "velocity_slices", "CertifiedSet", "certified_set", "SampleSet", "sample_box", "round_size"]
+           "velocity_slices", "CertifiedSet", "certified_set", "SampleSet", "sample_box", "round_size", "SampleStore",
+           "proven_section"]
 
 #: the box's fields and the plant state each offsets, with the factor from the field's unit to the state's
 _AXES = (("q1_deg", 0, math.pi / 180.0), ("q2_deg", 1, math.pi / 180.0), ("q1dot_rad_s", 2, 1.0),
@@ -84,10 +87,14 @@ def box_bounds(box: VolumeBox, state_names) -> tuple[np.ndarray, np.ndarray, np.
     Raises:
         ValueError: the box names a state the plant lacks (e.g. ``tau2_Nm`` on the 4-state plant).
     """
-    idx, lo, hi = [], [], []
-    for name, i, f in _AXES:
-        a, b = getattr(box, name)
-        idx.append(i), lo.append(a * f), hi.append(b * f)
+    axes = _box_axes(box, state_names)
+    return (np.asarray([i for _, i, _, _ in axes]), np.asarray([a * f for _, _, f, (a, _) in axes]),
+            np.asarray([b * f for _, _, f, (_, b) in axes]))
+
+
+def _box_axes(box: VolumeBox, state_names) -> list[tuple[str, int, float, tuple[float, float]]]:
+    """``[(field, state index, unit factor, (lo, hi) in the field's unit)]`` of the states the box varies."""
+    axes = [(name, i, f, getattr(box, name)) for name, i, f in _AXES]
     for state, name, f in _EXTRA:
         v = getattr(box, name)
         if v is None:
@@ -95,8 +102,8 @@ def box_bounds(box: VolumeBox, state_names) -> tuple[np.ndarray, np.ndarray, np.
         if state not in state_names:
             raise ValueError(f"{name}: the {len(state_names)}-state plant has no {state} state "
                              f"(its states: {', '.join(state_names)})")
-        idx.append(list(state_names).index(state)), lo.append(v[0] * f), hi.append(v[1] * f)
-    return np.asarray(idx), np.asarray(lo), np.asarray(hi)
+        axes.append((name, list(state_names).index(state), f, v))
+    return axes
 
 
 def t_interval(fractions) -> tuple[float, float, float]:
@@ -214,7 +221,7 @@ class VolumeResult(NamedTuple):
 def volume(plant, controller, x_eq, box: VolumeBox, *, samples: int, dt: float, criteria: Criteria = Criteria(),
            replicates: int = 16, seed: int = 0, certificate=None, devices: int | None = None,
            q1_star: float | None = None, batch: int = 65536,
-           progress: Callable[[int, int], None] | None = None) -> VolumeResult:
+           progress: Callable[[int, int], None] | None = None, store: "SampleStore | None" = None) -> VolumeResult:
     """The volume fraction of ``box`` around ``x_eq`` in the basin (see the module docstring).
 
     Args:
@@ -223,9 +230,12 @@ def volume(plant, controller, x_eq, box: VolumeBox, *, samples: int, dt: float, 
         box: the box of offsets.
         samples, replicates, seed, batch, progress: as for :func:`rqmc_fraction`.
         dt, criteria, certificate, devices, q1_star: as for the sweep.
+        store: a :class:`SampleStore` of ``samples`` and ``replicates`` that receives every
+            round's offsets and outcomes.
 
     Raises:
-        ValueError: a bad count, or a box state the plant lacks (naming the field).
+        ValueError: a bad count, a store of another size, or a box state the plant lacks
+            (naming the field).
     """
     if not isinstance(box, VolumeBox):
         raise ValueError(f"box: expected a VolumeBox, got {type(box).__name__}")
@@ -234,6 +244,10 @@ def volume(plant, controller, x_eq, box: VolumeBox, *, samples: int, dt: float, 
     _check_counts(samples, replicates, batch)
     width = round_size(samples, replicates, batch)
     spent = {"sweep_s": 0.0, "certified": 0, "rounds": 0}
+    if store is not None and (store.replicates, store.per_replicate, store.dims) != (replicates,
+                                                                                    samples // replicates, len(idx)):
+        raise ValueError(f"store: holds {store.replicates} x {store.per_replicate} samples of {store.dims} states, "
+                         f"expected {replicates} x {samples // replicates} of {len(idx)}")
 
     def indicator(pts):
         # every round one program's width: a short last round is padded with the set point
@@ -244,11 +258,83 @@ def volume(plant, controller, x_eq, box: VolumeBox, *, samples: int, dt: float, 
         spent["sweep_s"] += res.elapsed_s
         spent["certified"] += int(res.certified[:pts.shape[0]].sum())
         spent["rounds"] += 1
-        return res.converged[:pts.shape[0]]
+        m = pts.shape[0]
+        if store is not None:
+            store.write(pts, res.converged[:m], res.diverged[:m], res.decided_s[:m])
+        return res.converged[:m]
 
     est = rqmc_fraction(indicator, lo, hi, samples=samples, replicates=replicates, seed=seed, batch=batch,
                         progress=progress)
     return VolumeResult(est, spent["certified"], spent["sweep_s"], spent["rounds"])
+
+
+class SampleStore:
+    """Every sample's offsets and outcome, written to ``.npy`` files as the rounds run.
+
+    Files in ``folder`` (each opened as a memory map, so nothing is held in memory): ``offsets.npy``
+    (R, n, d) float64 (the box's states, in the box's units: deg for angles, rad/s, N m, Pa),
+    ``converged.npy`` and ``diverged.npy`` (R, n) bool, ``decided_s.npy`` (R, n) float64 (when the
+    run's outcome was decided, s); row ``[r, i]`` is sample ``i`` of replicate ``r``'s scrambled
+    Sobol' sequence, so ``converged[r].mean()`` is replicate ``r``'s fraction. Rounds arrive as
+    :func:`rqmc_fraction` draws them (the next block of every replicate, replicate-major).
+
+    Args:
+        folder: where the files go (created; must not hold them yet).
+        box: the sampled box; ``state_names`` the plant's states (as for :func:`box_bounds`).
+        replicates, per_replicate: R and n.
+
+    Raises:
+        ValueError: a count < 1, a file already in ``folder``, or a box state the plant lacks.
+    """
+
+    FILES = ("offsets.npy", "converged.npy", "diverged.npy", "decided_s.npy")
+
+    def __init__(self, folder, box: VolumeBox, state_names, replicates: int, per_replicate: int):
+        from pathlib import Path
+
+        if not (replicates >= 1 and per_replicate >= 1):
+            raise ValueError(f"per_replicate: expected counts >= 1, got {replicates} x {per_replicate}")
+        axes = _box_axes(box, state_names)
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        if any((self.folder / f).exists() for f in self.FILES):
+            raise ValueError(f"folder: {self.folder} already holds sample files")
+        self.replicates, self.per_replicate = int(replicates), int(per_replicate)
+        self.states = [name for name, _, _, _ in axes]
+        self.dims = len(self.states)
+        self.factors = np.asarray([f for _, _, f, _ in axes])
+        R, n = self.replicates, self.per_replicate
+        mm = np.lib.format.open_memmap
+        self._arrays = {
+            "offsets": mm(self.folder / "offsets.npy", mode="w+", dtype=np.float64, shape=(R, n, self.dims)),
+            "converged": mm(self.folder / "converged.npy", mode="w+", dtype=np.bool_, shape=(R, n)),
+            "diverged": mm(self.folder / "diverged.npy", mode="w+", dtype=np.bool_, shape=(R, n)),
+            "decided_s": mm(self.folder / "decided_s.npy", mode="w+", dtype=np.float64, shape=(R, n)),
+        }
+        self.written = 0  # samples of every replicate so far
+
+    def write(self, offsets, converged, diverged, decided_s) -> None:
+        """One round: (R k, d) offsets (plant units) and (R k,) outcomes, replicate-major."""
+        R = self.replicates
+        k = offsets.shape[0] // R
+        if offsets.shape[0] != R * k or self.written + k > self.per_replicate:
+            raise ValueError(f"offsets: a round of {offsets.shape[0]} samples does not fit the store's "
+                             f"{R} x {self.per_replicate} (written {self.written} per replicate)")
+        sl = slice(self.written, self.written + k)
+        a = self._arrays
+        a["offsets"][:, sl] = (np.asarray(offsets, dtype=float) / self.factors).reshape(R, k, self.dims)
+        a["converged"][:, sl] = np.asarray(converged, dtype=bool).reshape(R, k)
+        a["diverged"][:, sl] = np.asarray(diverged, dtype=bool).reshape(R, k)
+        a["decided_s"][:, sl] = np.asarray(decided_s, dtype=float).reshape(R, k)
+        self.written += k
+
+    def close(self) -> dict:
+        """Flush and close the files; returns their description (for ``volume.json``)."""
+        for arr in self._arrays.values():
+            arr.flush()
+        self._arrays = {}
+        return {"files": list(self.FILES), "shape": [self.replicates, self.per_replicate],
+                "states": self.states, "written_per_replicate": self.written}
 
 
 def velocity_slices(x_eq, q1_deg, q2_deg, points: int, velocities) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -301,6 +387,28 @@ class CertifiedSet(NamedTuple):
     index: np.ndarray
 
 
+def proven_section(certificate, x_fixed, index) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(center, S, level)``: the certificate's proven set where the plant states ``index`` vary.
+
+    The other plant states hold ``x_fixed``'s values and the controller states rest at zero; in
+    the offsets ``y`` of the varied states from ``x_fixed`` (state units) the section is the
+    ellipsoid ``(y - center)^T S (y - center) <= level`` (empty when ``level <= 0``).
+    """
+    x_fixed = np.asarray(x_fixed, dtype=float)
+    idx = np.asarray(index, dtype=int)
+    P = np.asarray(certificate.P, dtype=float)
+    n = P.shape[0]
+    xi0 = np.zeros(n)
+    xi0[:x_fixed.shape[0]] = x_fixed
+    d0 = xi0 - np.asarray(certificate.xi_eq, dtype=float)  # xi - xi_eq at zero offsets: d = d0 + E y
+    E = np.zeros((n, len(idx)))
+    E[idx, np.arange(len(idx))] = 1.0
+    S = E.T @ P @ E
+    center = -np.linalg.solve(S, E.T @ P @ d0)
+    c = float(certificate.proven_level) - float(d0 @ P @ d0) + float(center @ S @ center)
+    return center, S, c
+
+
 def certified_set(certificate, x_eq, box: VolumeBox, state_names, *, samples: int = 1 << 20,
                   seed: int = 0) -> CertifiedSet | None:
     """The certificate's proven set ``{(xi - xi_eq)^T P (xi - xi_eq) <= proven_level}`` in ``box``.
@@ -312,19 +420,8 @@ def certified_set(certificate, x_eq, box: VolumeBox, state_names, *, samples: in
     """
     if certificate is None:
         return None
-    x_eq = np.asarray(x_eq, dtype=float)
     idx, lo, hi = box_bounds(box, state_names)
-    P = np.asarray(certificate.P, dtype=float)
-    n = P.shape[0]
-    xi0 = np.zeros(n)
-    xi0[:x_eq.shape[0]] = x_eq
-    d0 = xi0 - np.asarray(certificate.xi_eq, dtype=float)  # xi - xi_eq at zero offsets: d = d0 + E y
-    E = np.zeros((n, len(idx)))
-    E[idx, np.arange(len(idx))] = 1.0
-    S = E.T @ P @ E
-    b = E.T @ P @ d0
-    center = -np.linalg.solve(S, b)
-    c = float(certificate.proven_level) - float(d0 @ P @ d0) + float(center @ S @ center)
+    center, S, c = proven_section(certificate, x_eq, idx)
     k = len(idx)
     box_volume = float(np.prod(hi - lo))
     if c <= 0:
