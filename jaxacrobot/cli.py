@@ -136,8 +136,9 @@ def _run_map(spec, out_dir, label: str, args) -> dict:
     from jaxacrobot.drivers.roa import run_roa
     from jaxacrobot.spec import dump, to_toml
 
-    figures.prefetch()
-    doc = _with_bar(label, "initial conditions", lambda progress: run_roa(spec, progress=progress))
+    # matplotlib imports in a thread while the devices sweep (and hold no GIL), not before
+    doc = _with_bar(label, "initial conditions",
+                    lambda progress: run_roa(spec, progress=progress, before_sweep=figures.prefetch))
     doc["provenance"] = _provenance(args, hinf=doc["design"]["kind"] == "hinf")
     _write(out_dir, {
         "roa.json": json_bytes(doc),

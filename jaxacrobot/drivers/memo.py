@@ -18,6 +18,7 @@ test suite compute everything. An unreadable or unwritable entry only costs the 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -50,8 +51,9 @@ def enabled() -> bool:
     return _ON[0]
 
 
+@functools.cache
 def source_hash() -> str:
-    """A hash of the package's source files (every ``.py`` under ``jaxacrobot/``)."""
+    """A hash of the package's source files (every ``.py`` under ``jaxacrobot/``), once per process."""
     h = hashlib.sha256()
     for path in sorted(_PACKAGE.rglob("*.py")):
         h.update(str(path.relative_to(_PACKAGE)).encode())

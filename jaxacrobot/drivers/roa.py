@@ -201,7 +201,7 @@ def design_document(design) -> dict:
 
 
 def run_roa(spec: RoaSpec, *, progress=None, controller: Controller | None = None,
-            synthesis: dict | None = None) -> dict:
+            synthesis: dict | None = None, before_sweep=None) -> dict:
     """Run the experiment's sweep; returns the ``roa.json`` document.
 
     Args:
@@ -209,6 +209,8 @@ def run_roa(spec: RoaSpec, *, progress=None, controller: Controller | None = Non
         progress: optional callable ``progress(done, total)`` (host side).
         controller: a controller built elsewhere (default: designed from ``spec.controller``).
         synthesis: with ``controller``, what its synthesis reported (e.g. gamma), for the document.
+        before_sweep: optional callable (no arguments) called just before the sweep runs, when
+            the host is about to wait on the devices (the CLI starts importing matplotlib there).
     """
     t0 = time.perf_counter()
     s = setup(spec, controller)
@@ -227,6 +229,8 @@ def run_roa(spec: RoaSpec, *, progress=None, controller: Controller | None = Non
     compile_ahead(plant, ctrl, x0, dt=spec.sim.dt, criteria=criteria, devices=devices, progress=progress is not None)
     ref = reference(spec, s)
     rest, use_rest, cert, q1_star = ref.rest, ref.use_rest, ref.certificate, ref.q1_star
+    if before_sweep is not None:
+        before_sweep()
     res = sweep(plant, ctrl, x0, dt=spec.sim.dt, criteria=criteria, certificate=cert, devices=devices,
                 progress=progress, q1_star=q1_star)
     conv = res.converged[:n].reshape(grid.shape)

@@ -41,8 +41,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.linalg
-
 from jaxacrobot.roa import interval as iv
 from jaxacrobot.roa import proof
 from jaxacrobot.roa.sweep import _DEFAULT_SLOTS, step_batch
@@ -133,6 +131,8 @@ def lyapunov_matrix(A_d, dt: float, decay: float = 0.5):
     if not alpha > 1e-9 * (1.0 + (finite.max() if finite.size else 0.0)):
         return None
     As = A_d * math.exp(decay * alpha * dt)
+    import scipy.linalg  # here: a map whose certificate is kept (drivers.memo) never loads it
+
     P = scipy.linalg.solve_discrete_lyapunov(As.T, dt * np.eye(n))
     P = 0.5 * (P + P.T)
     if not np.all(np.isfinite(P)) or np.linalg.eigvalsh(P).min() <= 0:

@@ -36,7 +36,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.linalg
 from jax.extend.core import Literal as _Literal
 
 from jaxacrobot.model import trig
@@ -1065,6 +1064,8 @@ def decrease_bound(A, P, Q: Iv):
     sym = lambda M: 0.5 * (M + M.T)
     Hm, Qm = sym(0.5 * Hd.lo + 0.5 * Hd.hi), sym(0.5 * Q.lo + 0.5 * Q.hi)
     try:
+        import scipy.linalg  # here: a command whose certificate is kept never loads it
+
         mu_est = float(scipy.linalg.eigh(Hm, Qm, eigvals_only=True)[0])
         C = np.linalg.cholesky(Hm)
     except (np.linalg.LinAlgError, ValueError):

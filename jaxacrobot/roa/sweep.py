@@ -371,6 +371,9 @@ def run_on_devices(fn, calls) -> list:
     run = lambda call: jax.block_until_ready(fn(*call[1]))
     if len(calls) <= 1:
         return [run(call) for call in calls]
+    # trace once before the threads start: concurrent first calls would each trace the same
+    # program (the trace depends on the arguments' shapes, not on their devices)
+    fn.trace(*calls[0][1])
     with concurrent.futures.ThreadPoolExecutor(len(calls), thread_name_prefix="jaxacrobot-device") as pool:
         return list(pool.map(run, calls))
 
