@@ -7,7 +7,8 @@ outputs), timed from the outside. With an empty persistent compilation cache (a 
 **second** one loads them. The baseline, in the same run: ``--no-cache`` invocations, which
 compile everything every time (what every invocation paid before the cache was on by default).
 Every invocation's map must equal the first's (count and cells), or the benchmark fails.
-Medians over ``--repeats`` (default 3). The numerics fingerprint is cached beforehand, as a
+Medians over ``--repeats`` (default 3). ``cpu_probe_s``: a pure-Python loop timed before and
+after, since this shared machine's speed varies by tens of percent over minutes. The numerics fingerprint is cached beforehand, as a
 user's machine has it, so no invocation computes it.
 
     python experiments/benchmarks/cli_startup.py [--repeats 3]
@@ -28,6 +29,16 @@ from _record import record
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = "experiments/configs/fig2_spong_lqr.toml"
 TARGET_S = 3.0
+
+
+def _cpu_probe() -> float:
+    """Seconds for 1e7 additions in a pure-Python loop: how fast this (shared, variable) machine
+    runs right now, recorded beside the timings so that records of different days compare."""
+    t0 = time.perf_counter()
+    s = 0
+    for i in range(10_000_000):
+        s += i
+    return time.perf_counter() - t0
 
 
 def _invoke(env: dict, out: Path, *flags: str) -> tuple[float, tuple]:
@@ -55,6 +66,7 @@ def main() -> None:
         # the fingerprint is cached on a user's machine after their first command
         subprocess.run([sys.executable, "-m", "jaxacrobot", "fingerprint"], cwd=ROOT, env=env, check=True,
                        capture_output=True)
+        probe = [_cpu_probe()]
         first, ref = _invoke(env, tmp / "first")
         second, baseline = [], []
         for i in range(args.repeats):
@@ -64,6 +76,7 @@ def main() -> None:
             baseline.append(wall_nc)
             if got != ref or got_nc != ref:
                 raise SystemExit("the maps differ between invocations")
+        probe.append(_cpu_probe())
         size = sum(p.stat().st_size for p in (tmp / "cache" / "xla").rglob("*") if p.is_file())
     med2, med0 = statistics.median(second), statistics.median(baseline)
     record("cli_startup", {
@@ -73,6 +86,7 @@ def main() -> None:
         "speedup_second_vs_no_cache": round(med0 / med2, 2), "cache_MB": round(size / 1e6, 2),
         "target_second_s": TARGET_S, "target_met": med2 <= TARGET_S,
         "load_average_1min": round(os.getloadavg()[0], 2), "cpu_count": os.cpu_count(),
+        "cpu_probe_s": [round(p, 3) for p in probe],
     })
 
 
