@@ -31,7 +31,7 @@ import numpy as np
 
 from jaxacrobot.cache import cache_dir
 
-__all__ = ["cached", "enable", "enabled", "environment_key", "source_hash", "BLAS_THREAD_VARIABLES"]
+__all__ = ["cached", "enable", "environment_key", "source_hash", "BLAS_THREAD_VARIABLES"]
 
 T = TypeVar("T")
 
@@ -44,11 +44,6 @@ _ON = [False]
 def enable(on: bool = True) -> None:
     """Turn the result cache on (or off) for this process."""
     _ON[0] = bool(on)
-
-
-def enabled() -> bool:
-    """Whether :func:`cached` keeps and loads results in this process."""
-    return _ON[0]
 
 
 @functools.cache

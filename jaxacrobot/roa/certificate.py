@@ -41,6 +41,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+
 from jaxacrobot.roa import interval as iv
 from jaxacrobot.roa import proof
 from jaxacrobot.roa.sweep import _DEFAULT_SLOTS, step_batch

@@ -24,6 +24,7 @@ import dataclasses
 import math
 import time
 import warnings
+from pathlib import Path
 from typing import Callable, NamedTuple
 
 import numpy as np
@@ -290,8 +291,6 @@ class SampleStore:
     FILES = ("offsets.npy", "converged.npy", "diverged.npy", "decided_s.npy")
 
     def __init__(self, folder, box: VolumeBox, state_names, replicates: int, per_replicate: int):
-        from pathlib import Path
-
         if not (replicates >= 1 and per_replicate >= 1):
             raise ValueError(f"per_replicate: expected counts >= 1, got {replicates} x {per_replicate}")
         axes = _box_axes(box, state_names)
