@@ -197,8 +197,15 @@ def _cmd_volume(args) -> int:
     figures.prefetch()
     samples_tmp = _samples_folder(args.out) if args.save_samples else None
     try:
-        doc = _with_bar(f"volume {spec.name or args.config}", "samples",
-                        lambda progress: run_volume(spec, progress=progress, samples_dir=samples_tmp))
+        from jaxacrobot.drivers.output import Progress
+
+        proof_bar = Progress(f"proof {spec.name or args.config}", unit="layers")
+        try:
+            doc = _with_bar(f"volume {spec.name or args.config}", "samples",
+                            lambda progress: run_volume(spec, progress=progress, samples_dir=samples_tmp,
+                                                        proof_progress=proof_bar if proof_bar.enabled else None))
+        finally:
+            proof_bar.close()
         doc["provenance"] = _provenance(args, hinf=doc["design"]["kind"] == "hinf")
         files = {"volume.json": json_bytes(doc),
                  "volume_history.png": lambda path: figures.plot_volume_history(doc, path),

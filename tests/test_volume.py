@@ -216,6 +216,7 @@ def test_volume_command(tmp_path):
     cfg = str(CONFIGS / "volume_spong.toml")
     run = subprocess.run([sys.executable, "-m", "jaxacrobot", "volume", cfg, "--out", str(tmp_path / "vol"),
                           "--samples", "1024", "--set", "volume.replicates=8", "--set", "volume.slice_points=5",
+                          "--set", "volume.proof=layers", "--set", "volume.proof_max_ratio=1.3",
                           "--save-samples"], capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr[-2000:]
     out = tmp_path / "vol"
@@ -234,11 +235,21 @@ def test_volume_command(tmp_path):
     assert np.asarray(sl["converged"]).shape == (3, 3, 5, 5)
     assert doc["provenance"]["command"].startswith("jaxacrobot volume") and "fingerprint" in doc["provenance"]
     assert "fraction" in run.stdout
+    # the layered proof: one layer of ratio 1.3 beyond the certificate's set (roa.basin)
+    cert = doc["certified"]
+    lay = cert["layers"]
+    assert cert["proof"] == "layers" and lay["levels"] == [lay["inner_level"], lay["level"]]
+    assert lay["level"] == pytest.approx(1.3 * lay["inner_level"]) and cert["proven_level"] == lay["level"]
+    assert 0 < lay["steps"] <= lay["horizon_steps"] and lay["decrease"][0] > 0 and lay["q1_extent_deg"] > 5.0
+    band = 2.006135999918561e-06  # the certificate's own set's fraction of this box (exact, README)
+    assert cert["fraction"] == pytest.approx(band * 1.3 ** 2, rel=1e-6)  # 4-D: the volume scales as level^2
 
 
 @pytest.mark.parametrize("override, key", [("volume.samples=1000", "volume.samples"),
                                            ("volume.q1dot_rad_s=[2, -2]", "volume.q1dot_rad_s"),
-                                           ("volume.tau2_Nm=[-1, 1]", "volume.tau2_Nm")])
+                                           ("volume.tau2_Nm=[-1, 1]", "volume.tau2_Nm"),
+                                           ("volume.proof=sos", "volume.proof"),
+                                           ("volume.proof_max_ratio=1", "volume.proof_max_ratio")])
 def test_volume_config_errors_name_the_key(tmp_path, override, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         from jaxacrobot.drivers.volume import VolumeSpec
@@ -382,7 +393,9 @@ def test_volume_goal_trains_on_a_fixed_sample_and_counts_it_exactly():
 
 @pytest.mark.parametrize("override, key", [("goal.kind=\"count\"", "goal.kind"),
                                            ("volume.training_samples=3", "volume.training_samples"),
-                                           ("volume.tau2_Nm=[-1, 1]", "volume.tau2_Nm")])
+                                           ("volume.tau2_Nm=[-1, 1]", "volume.tau2_Nm"),
+                                           ("volume.proof=sos", "volume.proof"),
+                                           ("volume.proof_max_ratio=1", "volume.proof_max_ratio")])
 def test_volume_goal_config_errors(override, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         _tune_volume_spec(override)

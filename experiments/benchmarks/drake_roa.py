@@ -7,6 +7,9 @@ a quadratic Lyapunov function in the offsets ``z = x - x_eq`` (rad, rad/s):
 * ``jaxacrobot``: the early-retirement certificate's set ``E_c`` (:func:`jaxacrobot.roa.certify`),
   proven invariant under the sweep's floating-point RK4 step of the true trigonometric dynamics
   and inside the 5-degree tolerance band (docs/certificate.md);
+* ``jaxacrobot_layers``: the larger sublevel set of the same ``V`` that
+  :func:`jaxacrobot.roa.prove_basin` proves inside the basin by layers of decrease beyond
+  ``E_c`` (the same step, the paper's criteria and horizon; ``volume.proof = "layers"``);
 * ``drake``: ``pydrake.systems.analysis.RegionOfAttraction`` (sum-of-squares, its default
   options: the linearization's quadratic Lyapunov candidate and the largest level that SOS
   proves ``Vdot < 0`` on), on the closed loop's third-order Taylor polynomial about the upright
@@ -116,6 +119,7 @@ def main() -> None:
     jax.config.update("jax_enable_x64", True)
     from jaxacrobot.drivers.roa import reference, setup
     from jaxacrobot.drivers.volume import VolumeSpec
+    from jaxacrobot.drivers.volume import layers_document, proven_layers
     from jaxacrobot.roa import sweep
     from jaxacrobot.roa.certificate import Certificate
     from jaxacrobot.roa.volume import box_bounds, certified_set
@@ -128,6 +132,8 @@ def main() -> None:
     ours_s = time.perf_counter() - t0
     box = spec.volume.box
     ours = certified_set(ref.certificate, s.x_eq, box, s.plant.state_names)
+    layers = proven_layers(spec, s, ref, spec.volume.proof_max_ratio)
+    ours_layers = certified_set(layers, s.x_eq, box, s.plant.state_names)
     S = np.asarray(drake["S"])
     as_cert = Certificate(P=S, level=1.0, xi_eq=np.asarray(s.x_eq), samples=0, proven_level=1.0)
     theirs = certified_set(as_cert, s.x_eq, box, s.plant.state_names)
@@ -138,9 +144,18 @@ def main() -> None:
     L = np.linalg.cholesky(S)
     y = np.linalg.solve(L.T, u.T).T
     conv = sweep(s.plant, s.controller, np.asarray(s.x_eq) + y, dt=spec.sim.dt, criteria=spec.criteria).converged
+    # and the layered set's: 512 points inside and on its boundary, full horizon, no certificate
+    u = rng.standard_normal((512, 4))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    u[256:] *= rng.uniform(size=(256, 1)) ** 0.25
+    yl = np.linalg.solve(np.linalg.cholesky(layers.P).T, u.T).T * math.sqrt(layers.level) * (1 - 1e-9)
+    conv_l = sweep(s.plant, s.controller, np.asarray(layers.xi_eq)[None] + yl, dt=spec.sim.dt,
+                   criteria=spec.criteria).converged
     _, lo, hi = box_bounds(box, s.plant.state_names)
     q1_extent = lambda Sm, c: math.degrees(math.sqrt(c * np.linalg.inv(Sm)[0, 0]))
     ratio = theirs.fraction / ours.fraction if ours.fraction > 0 else None
+    best = max((("drake", theirs.fraction), ("jaxacrobot", ours.fraction), ("jaxacrobot_layers", ours_layers.fraction)),
+               key=lambda kv: kv[1])[0]
     record("drake_roa", {
         "benchmark": "drake_roa",
         "loop": "Spong's Acrobot, Spong's LQR (fig2_spong_lqr)",
@@ -154,8 +169,17 @@ def main() -> None:
                   "version": drake["drake"], "taylor_order": drake["taylor_order"],
                   "proven_for": "the closed loop's third-order Taylor polynomial (continuous time)",
                   "interior_samples_converged": [int(conv.sum()), int(conv.size)]},
+        "jaxacrobot_layers": {"fraction": ours_layers.fraction, "exact": ours_layers.exact,
+                              "ci95": list(ours_layers.ci95),
+                              "q1_extent_deg": round(q1_extent(ours_layers.S, ours_layers.level), 3),
+                              **{k: v for k, v in layers_document(layers).items() if k not in ("levels", "decrease")},
+                              "proven_for": "the sweep's float64 RK4 step of the trigonometric dynamics, "
+                                            "the paper's criteria at the 20 s horizon",
+                              "samples_converged": [int(conv_l.sum()), int(conv_l.size)]},
         "larger": "drake" if theirs.fraction > ours.fraction else "jaxacrobot",
+        "largest": best,
         "drake_over_jaxacrobot": None if ratio is None else round(ratio, 2),
+        "layers_over_drake": round(ours_layers.fraction / theirs.fraction, 3) if theirs.fraction > 0 else None,
         "box_volume_units": float(np.prod(hi - lo)),
     })
 

@@ -1,6 +1,8 @@
 """Region-of-attraction maps: grids, criteria, the sharded sweep (of one design or a population),
-certificates, rest points, responses, basin volumes."""
+certificates and proven basins, rest points, responses, basin volumes."""
 
+from jaxacrobot.roa.basin import BasinProof as BasinProof
+from jaxacrobot.roa.basin import prove_basin as prove_basin
 from jaxacrobot.roa.certificate import Certificate as Certificate
 from jaxacrobot.roa.certificate import certify as certify
 from jaxacrobot.roa.fragile import Fragility as Fragility

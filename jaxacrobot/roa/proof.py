@@ -43,7 +43,7 @@ from jaxacrobot.roa import interval as iv
 from jaxacrobot.roa.interval import ETA, U, Iv
 from jaxacrobot.roa.sweep import step_batch
 
-__all__ = ["Rounding", "Unsupported", "StepProgram", "Enclosure", "Frame", "LevelProof", "step_program",
+__all__ = ["Rounding", "Unsupported", "StepProgram", "Enclosure", "Frame", "LevelProof", "step_program", "enclose_steps",
            "enclose_step", "ellipsoid_frame", "decrease_bound", "prove_level"]
 
 
@@ -139,8 +139,9 @@ def _ggg(g):
 class _Ctx:
     """One interpreter pass: the ball radius, the dimension, the order, the noise symbols and the allowances."""
 
-    def __init__(self, m: int, rho: float, rounding: Rounding, order: int = 2):
+    def __init__(self, m: int, rho: float, rounding: Rounding, order: int = 2, lanes: int = 1):
         self.m, self.rho, self.rnd, self.order = m, float(rho), rounding, order
+        self.lanes = lanes  # independent sets evaluated side by side (enclose_steps)
         self.rho2 = float(iv.up(self.rho * self.rho))
         self.rho3 = float(iv.up(self.rho2 * self.rho))
         self.k = 0  # noise symbols so far
@@ -252,16 +253,36 @@ class _Ctx:
         if nonlinear is not None:
             rad = np.broadcast_to(np.asarray(nonlinear, dtype=np.float64), c.shape)
             if np.any(rad > 0):
-                size = int(np.prod(c.shape)) if c.shape else 1
-                cols = np.zeros((size, size))
-                cols[np.arange(size), np.arange(size)] = np.reshape(rad, -1)
-                cols = cols.reshape(c.shape + (size,))
+                cols = self._symbols(rad)
+                size = cols.shape[-1]
                 a = self.pad(a if a is not None else np.zeros(c.shape + (self.m,)))
                 a = np.concatenate([np.broadcast_to(a, c.shape + a.shape[-1:]), cols], axis=-1)
                 self.k += size
                 self.sources.extend([self.where] * size)
         r = iv.widen(r, widen)
         return TM(c, a, h, r.lo, r.hi, t)
+
+    def _symbols(self, rad):
+        """The coefficient columns of new noise symbols of magnitudes ``rad``: one per element.
+
+        Lanes (:func:`enclose_steps`) share them: no operation mixes lanes, so within each
+        lane the columns are that lane's own symbols, and one column serves the same
+        element of every lane (identified by the one axis of the lanes' size; with none or
+        several, one symbol per element of every lane).
+        """
+        shape = rad.shape
+        axes = [i for i, s in enumerate(shape) if s == self.lanes] if self.lanes > 1 else []
+        if len(axes) != 1:
+            size = int(np.prod(shape)) if shape else 1
+            cols = np.zeros((size, size))
+            cols[np.arange(size), np.arange(size)] = np.reshape(rad, -1)
+            return cols.reshape(shape + (size,))
+        r = np.moveaxis(rad, axes[0], 0)
+        rest = r.shape[1:]
+        size = int(np.prod(rest)) if rest else 1
+        cols = np.zeros((self.lanes, size, size))
+        cols[:, np.arange(size), np.arange(size)] = r.reshape(self.lanes, size)
+        return np.moveaxis(cols.reshape((self.lanes,) + rest + (size,)), 0, axes[0])
 
     # -- arithmetic ---------------------------------------------------------------------
 
@@ -905,27 +926,34 @@ class StepProgram(NamedTuple):
         args: the flat arguments (numpy), ``None`` at the state components.
         state_slots: positions of the n state components among the arguments.
         cache: results of the step's equations of constants (filled by the first pass).
+        lanes: the lanes it was traced for (states stepped side by side).
     """
 
     jaxpr: object
     args: tuple
     state_slots: tuple
     cache: dict
+    lanes: int = 1
 
 
-def step_program(plant, controller, dt) -> StepProgram:
-    """Trace the sweep's step (:func:`jaxacrobot.roa.sweep.step_batch`) for one lane.
+def step_program(plant, controller, dt, lanes: int = 1) -> StepProgram:
+    """Trace the sweep's step (:func:`jaxacrobot.roa.sweep.step_batch`) for ``lanes`` lanes.
 
     Args:
         plant: the :class:`~jaxacrobot.model.plant.Plant` (its parameters become arguments).
         controller: the controller.
         dt: the sweep's RK4 step (s).
+        lanes: states stepped side by side (:func:`enclose_steps`); pick a size no other
+            axis of the step has (e.g. a prime above the state count).
 
     Raises:
         Unsupported: an argument is not float64.
+        ValueError: ``lanes`` not an int >= 1.
     """
+    if not (isinstance(lanes, int) and lanes >= 1):
+        raise ValueError(f"lanes: must be an int >= 1, got {lanes!r}")
     n = plant.n_states + controller.state_size
-    comps = tuple(jnp.zeros((1,), jnp.float64) for _ in range(n))
+    comps = tuple(jnp.zeros((lanes,), jnp.float64) for _ in range(n))
     dt_arg = jnp.asarray(dt, dtype=jnp.float64)  # as the sweep passes it
     leaves = jax.tree.leaves((plant, controller, comps, dt_arg))
     n_before = len(jax.tree.leaves((plant, controller)))
@@ -937,7 +965,7 @@ def step_program(plant, controller, dt) -> StepProgram:
             raise Unsupported(f"non-float64 argument {v.aval}")
     args = tuple(None if n_before <= i < n_before + n else np.asarray(v, dtype=np.float64)
                  for i, v in enumerate(leaves))
-    return StepProgram(closed, args, tuple(range(n_before, n_before + n)), {})
+    return StepProgram(closed, args, tuple(range(n_before, n_before + n)), {}, lanes)
 
 
 class Enclosure(NamedTuple):
@@ -967,7 +995,7 @@ def enclose_step(program: StepProgram, xi_eq, T, rho: float, rounding: Rounding 
     """Enclose the floating-point step over the ellipsoid ``{xi_eq + T y : |y|_2 <= rho}``.
 
     Args:
-        program: the step (:func:`step_program`).
+        program: the step (:func:`step_program`, one lane).
         xi_eq: the centre.
         T: (n, n) the ellipsoid's frame.
         rho: the radius.
@@ -980,37 +1008,69 @@ def enclose_step(program: StepProgram, xi_eq, T, rho: float, rounding: Rounding 
         Unsupported: the step uses an operation the interpreter cannot bound there
             (e.g. a division by a range reaching 0, an undecided comparison).
     """
-    xi_eq = np.asarray(xi_eq, dtype=np.float64)
+    if program.lanes != 1:
+        raise ValueError(f"program: traced for {program.lanes} lanes; enclose_steps encloses several sets")
+    enc = _enclose(program, np.asarray(xi_eq, dtype=np.float64)[None], T, rho, rounding, order)
+    return Enclosure(*[x if isinstance(x, list) else x[0] for x in enc])
+
+
+def enclose_steps(program: StepProgram, centers, T, rho: float, rounding: Rounding = Rounding(),
+                  order: int | None = None) -> Enclosure:
+    """Enclose the step over ``program.lanes`` balls ``{centers[b] + T y : |y|_2 <= rho}`` at once.
+
+    One pass of the interpreter over the step traced for that many lanes; each lane is
+    enclosed as :func:`enclose_step` encloses one set (lanes never mix, so each lane's
+    noise symbols are its own).
+
+    Returns:
+        An :class:`Enclosure` whose arrays carry a leading lane axis (``E``'s symbols are
+        each lane's own).
+
+    Raises:
+        Unsupported: as :func:`enclose_step`, for any lane.
+        ValueError: ``centers`` not of shape ``(program.lanes, n)``.
+    """
+    centers = np.asarray(centers, dtype=np.float64)
+    if centers.shape != (program.lanes, len(program.state_slots)):
+        raise ValueError(f"centers: expected shape ({program.lanes}, {len(program.state_slots)}), "
+                         f"got {centers.shape}")
+    return _enclose(program, centers, T, rho, rounding, order)
+
+
+def _enclose(program, centers, T, rho, rounding, order):
     T = np.asarray(T, dtype=np.float64)
     n, m = T.shape
+    L = program.lanes
     if order is None:
         order = 3 if m <= THIRD_ORDER_MAX_STATES else 2
     if order not in (1, 2, 3) or (order == 1 and rho != 0):
         raise ValueError(f"order: must be 2 or 3 (or 1 with rho = 0), got {order!r}")
-    ctx = _Ctx(m, rho, rounding, order)
+    ctx = _Ctx(m, rho, rounding, order, L)
     ctx.cache = program.cache.setdefault(tuple(rounding), {})
     args = list(program.args)
     for i, slot in enumerate(program.state_slots):
-        args[slot] = TM(xi_eq[i:i + 1], T[i:i + 1, :])  # exact: xi = xi_eq + T y
+        # exact: xi = centre + T y
+        args[slot] = TM(centers[:, i].copy(), np.broadcast_to(T[i], (L, m)).copy())
     args = [a if isinstance(a, TM) else TM(a) for a in args]
     with np.errstate(over="ignore", invalid="ignore"):
         outs = _eval_jaxpr(ctx, program.jaxpr.jaxpr, program.jaxpr.consts, args)
     if len(outs) != n:  # pragma: no cover
         raise Unsupported("unexpected outputs")
 
-    def first(arr, tail):
-        return np.reshape(arr, (-1,) + tail)[0]
+    def lanes(arr, tail):
+        return np.reshape(np.broadcast_to(arr, (L,) + tail) if np.ndim(arr) == len(tail) else arr, (L,) + tail)
 
-    c = np.array([float(first(o.c, ())) for o in outs])
-    a = np.stack([first(_full_a(ctx, o), (m + ctx.k,)) for o in outs])
-    H = np.stack([first(_full_h(ctx, o), (m, m)) for o in outs])
-    C = np.stack([first(_full_t(ctx, o), (m, m, m)) for o in outs])
-    lo = np.array([float(first(_full_r(o)[0], ())) for o in outs])
-    hi = np.array([float(first(_full_r(o)[1], ())) for o in outs])
+    width = m + ctx.k
+    c = np.stack([lanes(o.c, ()) for o in outs], axis=1)
+    a = np.stack([lanes(_full_a(ctx, o), (width,)) for o in outs], axis=1)
+    H = np.stack([lanes(_full_h(ctx, o), (m, m)) for o in outs], axis=1)
+    C = np.stack([lanes(_full_t(ctx, o), (m, m, m)) for o in outs], axis=1)
+    lo = np.stack([lanes(_full_r(o)[0], ()) for o in outs], axis=1)
+    hi = np.stack([lanes(_full_r(o)[1], ()) for o in outs], axis=1)
     for v in (c, a, H, C, lo, hi):
         if not np.all(np.isfinite(v)):
             raise Unsupported("non-finite enclosure")
-    return Enclosure(c, a[:, :m], H, C, a[:, m:], lo, hi, ctx.sources)
+    return Enclosure(c, a[..., :m], H, C, a[..., m:], lo, hi, ctx.sources)
 
 
 class Frame(NamedTuple):
