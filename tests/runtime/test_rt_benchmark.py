@@ -15,7 +15,7 @@ def test_benchmark_prints_one_json_line(tmp_path):
     env = {**subprocess_env(), "JAXACROBOT_BENCH_DIR": str(tmp_path)}  # not the committed results
     out = subprocess.run([sys.executable, str(script), "--samples", "3000",
                           "--baseline-samples", "500"], capture_output=True, text=True,
-                         env=env, cwd=REPO_ROOT, timeout=9, check=True)
+                         env=env, cwd=REPO_ROOT, timeout=120, check=True)  # a hang guard, not a timing
     lines = out.stdout.strip().splitlines()
     assert len(lines) == 1
     result = json.loads(lines[0])
