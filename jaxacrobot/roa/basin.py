@@ -38,7 +38,10 @@ the ladder at the level below it.
 
 Bounds of sums and products of non-negative floats are computed in floating point and
 enlarged by the factor ``1 + 1e-10``, which covers their rounding (``gamma_k`` for
-``k < 10^5`` operations); quantities with cancellation (``F``'s coefficients, the
+``k < 10^5`` operations; squares that underflow by ``1e-300``); sums of terms of either sign
+(the traces) add the positive and negative terms apart with their ``gamma_N`` bounds; the
+enclosure's quadratic coefficients must be exactly symmetric (else no bound); quantities with
+cancellation (``F``'s coefficients, the
 residual ``G - 2 B x``, the Cholesky) are interval computations. The assumptions are the
 certificate's (docs/certificate.md).
 """
@@ -63,6 +66,7 @@ MAX_STATES = 6
 DEFAULT_RATIO = 1.3
 
 _GROW = 1.0 + 1e-10  # covers the rounding of sums and products of non-negative floats
+_TINY = 1e-300  # covers squares that underflow
 _LANES = 127  # balls per interpreter pass: a prime, so no other axis of the step has its size
 
 
@@ -106,9 +110,19 @@ class BasinProof(NamedTuple):
         return self.level
 
 
+def _signed_sum_up(x, axes):
+    """An upper bound on the exact sum of floats ``x`` of either sign over ``axes``: the positive
+    and the negative terms summed apart, each with its rounding bound (``gamma_N``)."""
+    N = int(np.prod([x.shape[a] for a in axes]))
+    g = 2.0 * iv.gamma(N + 2)
+    pos = np.sum(np.maximum(x, 0.0), axis=axes)
+    neg = np.sum(np.maximum(-x, 0.0), axis=axes)
+    return iv.up(iv.up(pos * (1.0 + g) + (N + 1) * iv.ETA) - iv.down(neg * (1.0 - g)))
+
+
 def _pnorm(v, absP):
     """``sqrt(v^T |P| v)`` for non-negative ``v`` (..., n): an upper bound of ``|w|_P`` for ``|w| <= v``."""
-    return np.sqrt(np.einsum("...i,ij,...j->...", v, absP, v) * _GROW) * _GROW
+    return np.sqrt(np.einsum("...i,ij,...j->...", v, absP, v) * _GROW + _TINY) * _GROW
 
 
 def _col(a: Iv) -> Iv:
@@ -201,7 +215,7 @@ def _ball_max(F0: Iv, G: Iv, M: Iv, r: float):
         gx = _scalar(iv.matmul(_row(G), _col(xi)))
         xBx = _scalar(iv.matmul(_row(xi), iv.matmul(B, _col(xi))))
         e = iv.sub(G, _vec(iv.scale(iv.matmul(B, _col(xi)), 2.0)))
-        e2 = np.sum(iv.mag(e) ** 2, axis=-1) * _GROW
+        e2 = np.sum(iv.mag(e) ** 2, axis=-1) * _GROW + _TINY
         top = iv.up(iv.up(iv.up(F0.hi + iv.up(lam * iv.up(r * r))) + iv.up(gx.hi - xBx.lo))
                     + iv.up(e2 / iv.down(4.0 * t)))
     return np.where(pd & np.isfinite(top), top, np.inf)
@@ -243,8 +257,9 @@ def piece_decrease(enc: proof.Enclosure, P, xi_eq, frame: proof.Frame, x0, r: fl
     vd = _scalar(iv.matmul(_row(d0), Pd))
     APs = _vec(iv.matmul(At, Ps))
     TPd = _vec(iv.matmul(iv.point(frame.T.T), Pd))
-    H = 0.5 * (enc.H + np.swapaxes(enc.H, -1, -2))  # q_i(y) = y^T H_i y
+    H = enc.H  # q_i(y) = y^T H_i y; the bounds below need each H_i exactly symmetric
     L = H.shape[0]
+    symmetric = np.all(H == np.swapaxes(H, -1, -2), axis=(-3, -2, -1))
     PsH = iv.matmul(_t(Ps), iv.point(H.reshape(L, n, n * n)))  # sum_i (P s)_i H_i
     PsH = Iv(PsH.lo.reshape(L, n, n), PsH.hi.reshape(L, n, n))
     APA = iv.matmul(iv.matmul(At, Pi), A)
@@ -256,17 +271,19 @@ def piece_decrease(enc: proof.Enclosure, P, xi_eq, frame: proof.Frame, x0, r: fl
     K3 = iv.point(enc.C.reshape(L, n, -1))
     E = iv.point(enc.E)
     APt = iv.matmul(At, Pi)
-    fro = lambda X: np.sqrt(np.sum(iv.mag(X) ** 2, axis=(-2, -1)) * _GROW) * _GROW
-    tr = lambda X, Y: np.maximum(np.sum(iv.mul(X, Y).hi, axis=(-2, -1)) * _GROW, 0.0)  # trace(X^T Y) upper
+    fro = lambda X: np.sqrt(np.sum(iv.mag(X) ** 2, axis=(-2, -1)) * _GROW + _TINY) * _GROW
+    tr = lambda X, Y: np.maximum(_signed_sum_up(iv.mul(X, Y).hi, (-2, -1)), 0.0)  # trace(X^T Y) upper
     PK, PK3, PE = iv.matmul(Pi, K), iv.matmul(Pi, K3), iv.matmul(Pi, E)
     Ayq = fro(iv.matmul(APt, K)) * r3  # 2 (A y)^T P q / 2
     Ayt = fro(iv.matmul(APt, K3)) * r4 / 3.0 * _GROW  # 2 (A y)^T P t / 6
-    sPt = np.sqrt(np.sum(iv.mag(iv.matmul(_t(Ps), K3)) ** 2, axis=(-2, -1)) * _GROW) * _GROW * r3 / 3.0 * _GROW
+    sPt = np.sqrt(np.sum(iv.mag(iv.matmul(_t(Ps), K3)) ** 2, axis=(-2, -1)) * _GROW + _TINY) * _GROW * r3 / 3.0
+    sPt = sPt * _GROW
     sPE = 2.0 * np.sum(iv.mag(iv.matmul(_t(Ps), E))[..., 0, :], axis=-1) * _GROW  # 2 s^T P E eps
-    AyE = 2.0 * r * np.sum(np.sqrt(np.sum(iv.mag(iv.matmul(APt, E)) ** 2, axis=-2) * _GROW) * _GROW, axis=-1) * _GROW
-    qP = np.sqrt(tr(K, PK) * _GROW) * _GROW * r2  # |q(y)|_P
-    tP = np.sqrt(tr(K3, PK3) * _GROW) * _GROW * r3 / 6.0 * _GROW  # |t(y) / 6|_P
-    EkP = np.sqrt(np.maximum(np.sum(iv.mul(E, PE).hi, axis=-2) * _GROW, 0.0)) * _GROW  # |E_k|_P
+    AyE = 2.0 * r * np.sum(np.sqrt(np.sum(iv.mag(iv.matmul(APt, E)) ** 2, axis=-2) * _GROW + _TINY) * _GROW,
+                           axis=-1) * _GROW
+    qP = np.sqrt(tr(K, PK) + _TINY) * _GROW * r2  # |q(y)|_P
+    tP = np.sqrt(tr(K3, PK3) + _TINY) * _GROW * r3 / 6.0 * _GROW  # |t(y) / 6|_P
+    EkP = np.sqrt(np.maximum(_signed_sum_up(iv.mul(E, PE).hi, (-2,)), 0.0) + _TINY) * _GROW  # |E_k|_P
     zP = (0.5 * qP + tP + np.sum(EkP, axis=-1) * _GROW) * _GROW
     rest = (Ayq + Ayt + sPt + sPE + AyE + zP * zP) * _GROW * _GROW * _GROW
     # the centre's relative decrease scales the weights mu
@@ -282,7 +299,7 @@ def piece_decrease(enc: proof.Enclosure, P, xi_eq, frame: proof.Frame, x0, r: fl
         top = _ball_max(F0, G, M, r)
         out = iv.up(iv.up(top + rest) - iv.down(mu_lo * inner))
         best = np.minimum(best, np.where(np.isfinite(out), out, np.inf))
-    return best
+    return np.where(symmetric, best, np.inf)
 
 
 def _face_cells(n: int, per_side: int):
@@ -482,7 +499,7 @@ def prove_basin(plant, controller, certificate, *, dt: float, horizon_s: float, 
         if not ok:
             break
         d = float(worst)
-        n_steps = int(math.floor((hi_c - lo_c) / d)) + 1
+        n_steps = int(math.floor(iv.up(iv.up(hi_c - lo_c) / d))) + 1
         if steps + n_steps > horizon_steps:
             stopped = "the horizon"
             break
