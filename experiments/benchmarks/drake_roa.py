@@ -118,8 +118,7 @@ def main() -> None:
 
     jax.config.update("jax_enable_x64", True)
     from jaxacrobot.drivers.roa import reference, setup
-    from jaxacrobot.drivers.volume import VolumeSpec
-    from jaxacrobot.drivers.volume import layers_document, proven_layers
+    from jaxacrobot.drivers.volume import VolumeSpec, layers_document, proven_layers
     from jaxacrobot.roa import sweep
     from jaxacrobot.roa.certificate import Certificate
     from jaxacrobot.roa.volume import box_bounds, certified_set

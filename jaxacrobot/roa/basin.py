@@ -36,12 +36,11 @@ bounded by norms over the ball. A piece whose bound is not negative is split (it
 into ``2^(n-1)`` cells), up to ``depth`` times; a layer with a piece that still fails ends
 the ladder at the level below it.
 
-Bounds of sums and products of non-negative floats are computed in floating point and
-enlarged by the factor ``1 + 1e-10``, which covers their rounding (``gamma_k`` for
-``k < 10^5`` operations; squares that underflow by ``1e-300``); sums of terms of either sign
-(the traces) add the positive and negative terms apart with their ``gamma_N`` bounds; the
-enclosure's quadratic coefficients must be exactly symmetric (else no bound); quantities with
-cancellation (``F``'s coefficients, the
+Bounds of norms and of sums of non-negative floats are :mod:`jaxacrobot.roa.interval`'s
+(``norm_up``, ``sum_up``: ``gamma_k`` and underflow), products are rounded up; sums of terms of
+either sign (the traces) add the positive and negative terms apart with their ``gamma_N``
+bounds; the enclosure's quadratic coefficients must be exactly symmetric (else no bound);
+quantities with cancellation (``F``'s coefficients, the
 residual ``G - 2 B x``, the Cholesky) are interval computations. The assumptions are the
 certificate's (docs/certificate.md).
 """
@@ -65,8 +64,6 @@ MAX_STATES = 6
 #: The ladder's ratio of levels by default.
 DEFAULT_RATIO = 1.3
 
-_GROW = 1.0 + 1e-10  # covers the rounding of sums and products of non-negative floats
-_TINY = 1e-300  # covers squares that underflow
 _LANES = 127  # balls per interpreter pass: a prime, so no other axis of the step has its size
 
 
@@ -115,14 +112,16 @@ def _signed_sum_up(x, axes):
     and the negative terms summed apart, each with its rounding bound (``gamma_N``)."""
     N = int(np.prod([x.shape[a] for a in axes]))
     g = 2.0 * iv.gamma(N + 2)
-    pos = np.sum(np.maximum(x, 0.0), axis=axes)
-    neg = np.sum(np.maximum(-x, 0.0), axis=axes)
-    return iv.up(iv.up(pos * (1.0 + g) + (N + 1) * iv.ETA) - iv.down(neg * (1.0 - g)))
+    flat = lambda v: v.reshape(v.shape[:v.ndim - len(axes)] + (-1,))
+    pos = iv.sum_up(flat(np.moveaxis(np.maximum(x, 0.0), axes, range(-len(axes), 0))))
+    neg = np.sum(np.maximum(-x, 0.0), axis=axes)  # fl(sum) >= (1 - gamma_N) sum: a lower bound after the factor
+    return iv.up(pos - iv.down(neg * (1.0 - g)))
 
 
 def _pnorm(v, absP):
     """``sqrt(v^T |P| v)`` for non-negative ``v`` (..., n): an upper bound of ``|w|_P`` for ``|w| <= v``."""
-    return np.sqrt(np.einsum("...i,ij,...j->...", v, absP, v) * _GROW + _TINY) * _GROW
+    terms = iv.up(iv.up(v[..., :, None] * absP) * v[..., None, :])
+    return iv.up(np.sqrt(iv.sum_up(terms.reshape(terms.shape[:-2] + (-1,)))))
 
 
 def _col(a: Iv) -> Iv:
@@ -215,7 +214,7 @@ def _ball_max(F0: Iv, G: Iv, M: Iv, r: float):
         gx = _scalar(iv.matmul(_row(G), _col(xi)))
         xBx = _scalar(iv.matmul(_row(xi), iv.matmul(B, _col(xi))))
         e = iv.sub(G, _vec(iv.scale(iv.matmul(B, _col(xi)), 2.0)))
-        e2 = np.sum(iv.mag(e) ** 2, axis=-1) * _GROW + _TINY
+        e2 = iv.up(iv.norm_up(iv.mag(e)) ** 2)
         top = iv.up(iv.up(iv.up(F0.hi + iv.up(lam * iv.up(r * r))) + iv.up(gx.hi - xBx.lo))
                     + iv.up(e2 / iv.down(4.0 * t)))
     return np.where(pd & np.isfinite(top), top, np.inf)
@@ -266,26 +265,28 @@ def piece_decrease(enc: proof.Enclosure, P, xi_eq, frame: proof.Frame, x0, r: fl
     quad = iv.add(APA, PsH)
     # the rest, bounded by norms over the ball: with q(y) = K (y x y), t(y) = K3 (y x y x y),
     # (A y)^T P q = y^T (A^T P K) (y x y) <= |A^T P K|_F r^3, q^T P q <= trace(K^T P K) r^4, ...
-    r2, r3, r4 = (float(iv.up(r ** k * _GROW)) for k in (2, 3, 4))
+    r2 = float(iv.up(r * r))
+    r3 = float(iv.up(r2 * r))
+    r4 = float(iv.up(r3 * r))
     K = iv.point(H.reshape(L, n, n * n))
     K3 = iv.point(enc.C.reshape(L, n, -1))
     E = iv.point(enc.E)
     APt = iv.matmul(At, Pi)
-    fro = lambda X: np.sqrt(np.sum(iv.mag(X) ** 2, axis=(-2, -1)) * _GROW + _TINY) * _GROW
+    sP = _t(Ps)
+    fro = lambda X: iv.norm_up(iv.mag(X).reshape(X.lo.shape[:-2] + (-1,)))  # |X|_F per lane
     tr = lambda X, Y: np.maximum(_signed_sum_up(iv.mul(X, Y).hi, (-2, -1)), 0.0)  # trace(X^T Y) upper
+    root = lambda x: iv.up(np.sqrt(x))  # sqrt is correctly rounded
     PK, PK3, PE = iv.matmul(Pi, K), iv.matmul(Pi, K3), iv.matmul(Pi, E)
-    Ayq = fro(iv.matmul(APt, K)) * r3  # 2 (A y)^T P q / 2
-    Ayt = fro(iv.matmul(APt, K3)) * r4 / 3.0 * _GROW  # 2 (A y)^T P t / 6
-    sPt = np.sqrt(np.sum(iv.mag(iv.matmul(_t(Ps), K3)) ** 2, axis=(-2, -1)) * _GROW + _TINY) * _GROW * r3 / 3.0
-    sPt = sPt * _GROW
-    sPE = 2.0 * np.sum(iv.mag(iv.matmul(_t(Ps), E))[..., 0, :], axis=-1) * _GROW  # 2 s^T P E eps
-    AyE = 2.0 * r * np.sum(np.sqrt(np.sum(iv.mag(iv.matmul(APt, E)) ** 2, axis=-2) * _GROW + _TINY) * _GROW,
-                           axis=-1) * _GROW
-    qP = np.sqrt(tr(K, PK) + _TINY) * _GROW * r2  # |q(y)|_P
-    tP = np.sqrt(tr(K3, PK3) + _TINY) * _GROW * r3 / 6.0 * _GROW  # |t(y) / 6|_P
-    EkP = np.sqrt(np.maximum(_signed_sum_up(iv.mul(E, PE).hi, (-2,)), 0.0) + _TINY) * _GROW  # |E_k|_P
-    zP = (0.5 * qP + tP + np.sum(EkP, axis=-1) * _GROW) * _GROW
-    rest = (Ayq + Ayt + sPt + sPE + AyE + zP * zP) * _GROW * _GROW * _GROW
+    Ayq = iv.up(fro(iv.matmul(APt, K)) * r3)  # 2 (A y)^T P q / 2
+    Ayt = iv.up(iv.up(fro(iv.matmul(APt, K3)) * r4) / 3.0)  # 2 (A y)^T P t / 6
+    sPt = iv.up(iv.up(fro(iv.matmul(sP, K3)) * r3) / 3.0)  # 2 s^T P t / 6
+    sPE = 2.0 * iv.sum_up(iv.mag(iv.matmul(sP, E))[..., 0, :])  # 2 s^T P E eps
+    AyE = iv.up(2.0 * r * iv.sum_up(iv.norm_up(iv.mag(iv.matmul(APt, E)), axis=-2)))  # 2 (A y)^T P E eps
+    qP = iv.up(root(tr(K, PK)) * r2)  # |q(y)|_P
+    tP = iv.up(iv.up(root(tr(K3, PK3)) * r3) / 6.0)  # |t(y) / 6|_P
+    EkP = root(np.maximum(_signed_sum_up(iv.mul(E, PE).hi, (-2,)), 0.0))  # |E_k|_P
+    zP = iv.sum_up(np.stack([0.5 * qP, tP, iv.sum_up(EkP)], axis=-1))
+    rest = iv.sum_up(np.stack([Ayq, Ayt, sPt, sPE, AyE, iv.up(zP * zP)], axis=-1))
     # the centre's relative decrease scales the weights mu
     with np.errstate(all="ignore"):
         m = np.clip(-(0.5 * (vs.lo + vs.hi) - 0.5 * (vd.lo + vd.hi)) / (0.5 * (vd.lo + vd.hi)), 0.0, 0.5)
@@ -295,7 +296,7 @@ def piece_decrease(enc: proof.Enclosure, P, xi_eq, frame: proof.Frame, x0, r: fl
         mu_lo = np.maximum(iv.down(1.0 - kappa), 0.0)
         F0 = iv.sub(vs, iv.scale(vd, kappa))
         G = iv.scale(iv.sub(APs, iv.scale(TPd, kappa[:, None])), 2.0)
-        M = iv.sub(quad, iv.scale(frame.Q, kappa[:, None, None]) if np.ndim(kappa) else iv.scale(frame.Q, kappa))
+        M = iv.sub(quad, iv.scale(frame.Q, kappa[:, None, None]))
         top = _ball_max(F0, G, M, r)
         out = iv.up(iv.up(top + rest) - iv.down(mu_lo * inner))
         best = np.minimum(best, np.where(np.isfinite(out), out, np.inf))
@@ -365,8 +366,8 @@ def _split(face, sign, wc, h, n):
 def _offset_slack(xi_eq, T, yc, x0, P, lam_T):
     """``|T^-1 (xi_eq + T y_c - x0)|``, upper bounds: the float centre's distance from the exact one."""
     exact = iv.add(iv.point(xi_eq), _vec(iv.matmul(iv.point(T), _col(iv.point(yc)))))
-    delta = np.maximum(np.abs(exact.lo - x0), np.abs(exact.hi - x0)) * _GROW
-    return _pnorm(delta, np.abs(P)) / math.sqrt(lam_T) * _GROW
+    delta = iv.up(np.maximum(np.abs(exact.lo - x0), np.abs(exact.hi - x0)))
+    return iv.up(_pnorm(delta, np.abs(P)) / iv.down(math.sqrt(lam_T)))
 
 
 def _bounds_for(program, P, xi_eq, frame, yc, rad, order, inner=0.0):
