@@ -114,6 +114,38 @@ def test_refinement_direction_follows_the_goal():
     assert [tuners.popsize(d) for d in (2, 3, 5, 6, 12)] == [6, 7, 8, 9, 11]
 
 
+@pytest.mark.skipif(importlib.util.find_spec("cma") is None, reason="the cma package (test extra)")
+@pytest.mark.parametrize("method", ["recommended", "recommended_no_gradient"])
+def test_the_recommended_tuner_screens_on_the_surrogate_where_exact_counts_are_dear(method, monkeypatch):
+    # the rule's thresholds moved so that the tiny problem's exact counts count as dear
+    monkeypatch.setattr(tuners, "SCREEN_GENERATIONS", 10**6)
+    monkeypatch.setattr(tuners, "SCREEN_COST", math.inf)
+    monkeypatch.setattr(tuners, "VERIFY", 100)  # the reserve: 100 of its (millisecond) counts
+    prob = _problem()
+    tuners.run_method(prob, method, budget_s=3.0, seed=0, exact=EXACT)  # compiles
+    res = tuners.run_method(prob, method, budget_s=8.0, seed=2, exact=EXACT)
+    info = res.info
+    assert info["start"]["exact_s"] > 0 and "screen" in info and "global" not in info
+    scr = info["screen"]
+    assert scr["gradient"] == (method == "recommended")
+    assert scr["screened"] >= 2 and scr["verified"] >= 1
+    c = res.counts
+    assert c["exact_simulations"] == 1 + scr["verified"]  # the start and the verified designs
+    assert c["surrogate_simulations"] == scr["screened"] + c["gradient_evaluations"]
+    if method == "recommended_no_gradient":
+        assert c["gradient_evaluations"] == 0
+    # reported: the best exact count, never below the start's
+    assert res.chosen_by == "exact training count" and res.score == max(b for _, b in res.trace)
+    assert res.score >= info["start"]["score"]
+
+
+def test_surrogate_scores_put_infeasible_candidates_below_feasible_ones():
+    s = tuners.surrogate_scores(_problem(), [20.0, 3.0, 25.0, np.nan], [[-0.1], [-0.5], [0.4], [0.0]],
+                                [True, True, True, True])
+    np.testing.assert_allclose(s, [20.0, 3.0, -1.4, -9.0])
+    assert tuners.surrogate_scores(_problem(), [20.0], [[-1.0]], [False])[0] == -9.0
+
+
 def test_compile_seconds_count_nested_and_concurrent_events_once(monkeypatch):
     monkeypatch.setattr(tuners, "_intervals", [(1.0, 3.0), (2.0, 2.5), (2.8, 4.0), (6.0, 7.0), (9.0, 12.0)])
     assert tuners.compile_seconds(0.0, 10.0) == pytest.approx(3.0 + 1.0 + 1.0)

@@ -18,7 +18,17 @@ afterwards. Methods:
   ``0.25`` along every axis (CMA-ES's ``sigma0``), one exact count per new vertex; when it
   converges it restarts from the best point with half the simplex (random axis signs), and from
   a seeded random point once the simplex is below 1e-3.
-* ``recommended``: global phase, then gradient refinement. CMA-ES (as ``cmaes``) for
+* ``recommended``: for a count goal (not an H-infinity design, whose every evaluation pays a
+  synthesis) it first counts the start exactly: the baseline, and the cost ``t`` of an exact
+  count. Where the global phase would fit fewer than :data:`SCREEN_GENERATIONS` exact CMA-ES
+  generations (``GLOBAL_FRACTION * budget < SCREEN_GENERATIONS * popsize * t``) and a
+  surrogate evaluation of the start costs at most :data:`SCREEN_COST` of ``t``, it **screens**
+  (:func:`_screened`): the time of :data:`VERIFY` exact counts is kept; CMA-ES (standard
+  settings, as ``cmaes``) on the surrogate's hard count (:func:`surrogate_scores`) for half the
+  rest; line searches on the surrogate from its best design along the normalized ascent (steps
+  ``sigma / 8 .. 2 sigma``, ``sigma`` CMA-ES's step size where it stopped); then the
+  surrogate's best designs counted exactly, best first, while the budget allows. Otherwise:
+  global phase, then gradient refinement. CMA-ES (as ``cmaes``) for
   :data:`GLOBAL_FRACTION` of the budget; then, from the best :data:`STARTS` distinct designs,
   line searches along the per-initial-condition normalized ascent direction of the soft count
   (:func:`~jaxacrobot.tune.refine.normalized_ascent`, temperature annealed 1 -> 0.25 over the
@@ -30,7 +40,7 @@ afterwards. Methods:
   run. The margin Jacobian's program compiles in the background during the global phase
   (from its second generation on).
 * ``recommended_no_gradient``: the ablation: the same run with every ascent direction replaced
-  by a random unit direction (no gradient computed or compiled).
+  by a random unit direction (no gradient computed or compiled), screening included.
 
 Honest accounting: each run's ``wall_s`` includes every compilation (``compile_s`` reports
 their share: JAX's trace, lowering and XLA compile events), every synthesis of an infeasible
@@ -53,12 +63,14 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
+import functools
 import math
 import threading
 import time
 from typing import Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxacrobot.distributed import process_count
@@ -66,14 +78,14 @@ from jaxacrobot.roa.grid import GridSpec
 from jaxacrobot.roa.population import _ran as _population_ran
 from jaxacrobot.roa.sweep import _ran as _sweep_ran
 from jaxacrobot.roa.sweep import DEFAULT_DT, Criteria
-from jaxacrobot.tune.objective import Problem
+from jaxacrobot.tune.objective import Problem, constraint_names, evaluate
 from jaxacrobot.tune.optimize import OptimizerSpec, optimize, theta_of_row
 from jaxacrobot.tune.refine import evaluate_jacobian, margin_jacobian_fn, normalized_ascent
 from jaxacrobot.tune.verify import ExactCounts, constraint_excess, exact_counts, feasible_mask, realize_batch
 
 __all__ = ["METHODS", "STOCHASTIC", "ExactSetting", "Budget", "TunerResult", "run_method", "exact_scores",
-           "POPULATION", "GLOBAL_FRACTION", "STARTS", "STEPS", "compile_seconds", "cold_start", "goal_direction",
-           "popsize"]
+           "POPULATION", "GLOBAL_FRACTION", "STARTS", "STEPS", "SCREEN_GENERATIONS", "SCREEN_COST", "VERIFY",
+           "compile_seconds", "cold_start", "goal_direction", "popsize", "surrogate_scores"]
 
 METHODS = ("recommended", "gradient", "random", "cmaes", "nelder_mead", "recommended_no_gradient")
 #: methods that draw random numbers (run with several seeds)
@@ -88,6 +100,12 @@ STARTS = 2
 #: scaled by each start's step scale
 STEPS = (0.004, 0.08)
 _TEMPERATURE = (1.0, 0.25)
+#: recommended: screen on the surrogate when the global phase fits fewer exact CMA-ES generations
+SCREEN_GENERATIONS = 3
+#: recommended: ... and a surrogate evaluation costs at most this share of an exact count
+SCREEN_COST = 0.25
+#: recommended, screening: exact counts kept for the verification of the surrogate's best
+VERIFY = 3
 
 
 # ---------------------------------------------------------------- compile-time accounting
@@ -160,9 +178,11 @@ class Budget:
         """Seconds since the run started (process 0's clock when several processes run it)."""
         return float(_agree(time.perf_counter() - self.t0))
 
-    def fits(self, seconds: float) -> bool:
-        """Whether ``seconds`` more fit the budget (process 0 decides for every process)."""
-        return bool(_agree(float(time.perf_counter() - self.t0 + seconds <= self.seconds)))
+    def fits(self, seconds: float, until: float | None = None) -> bool:
+        """Whether ``seconds`` more fit the budget, or end by ``until`` seconds of it (process 0
+        decides for every process)."""
+        end = self.seconds if until is None else min(self.seconds, until)
+        return bool(_agree(float(time.perf_counter() - self.t0 + seconds <= end)))
 
     def allows(self, kind) -> bool:
         """Whether an evaluation of ``kind`` fits: the elapsed time plus the last one of that kind,
@@ -255,6 +275,7 @@ class _Run:
         self.best_theta, self.best_score = None, -math.inf
         self.trace: list = []
         self.seen: dict = {}
+        self.screened: dict = {}  # theta -> surrogate score (the screening refinement)
 
     def theta_of(self, u) -> np.ndarray:
         return self.lo + np.clip(np.asarray(u, dtype=float), 0.0, 1.0) * self.width
@@ -285,10 +306,51 @@ class _Run:
         self.trace.append([round(self.budget.elapsed(), 3), self.best_score])
         return scores
 
+    def screen(self, thetas, until: float) -> np.ndarray | None:
+        """Surrogate scores of a population (:func:`surrogate_scores`), one candidate at a time,
+        or None when the next one would end after ``until`` seconds of the budget."""
+        fn = _surrogate_score_fn(self.problem)
+        out = []
+        for th in np.atleast_2d(np.asarray(thetas, dtype=float)):
+            if not self.budget.fits(self.budget._last.get("surrogate", 0.0), until):
+                return None
+            t0 = time.perf_counter()
+            score = float(surrogate_scores(self.problem, *fn(th))[()])
+            self.budget.spent("surrogate", t0)
+            self.budget.counts["surrogate_simulations"] += 1
+            self.screened[tuple(np.round(th, 12))] = score
+            out.append(score)
+        return np.asarray(out)
+
 
 def popsize(d: int) -> int:
     """CMA-ES's default population for ``d`` variables, ``4 + floor(3 ln d)``."""
     return 4 + int(3.0 * math.log(d))
+
+
+@functools.lru_cache(maxsize=16)
+def _surrogate_score_fn(problem: Problem) -> Callable:
+    """Jitted ``theta (d,) -> (hard count, g, ok)`` of the problem's surrogate (every set point's
+    training grid on the smooth-saturated plant; ``g`` the constraints, ``<= 0`` feasible)."""
+    par = problem.parametrization
+    zero = jnp.zeros((len(constraint_names(problem)),), dtype=jnp.float64)
+
+    def f(th):
+        _, ev = evaluate(problem, tuple(th[i] for i in range(len(par.variables))), jnp.asarray(1.0, jnp.float64),
+                         zero)
+        return ev.hard * problem.runs, ev.g, ev.ok
+
+    return jax.jit(f)
+
+
+def surrogate_scores(problem: Problem, hard, g, ok) -> np.ndarray:
+    """The surrogate's score of candidates (larger is better): the hard count of the surrogate
+    (margin > 0) where every constraint holds, else ``-(1 + sum of the violations)``, below every
+    feasible one (``-9`` for a failed synthesis or a non-finite value), as :func:`exact_scores`."""
+    hard, g, ok = np.asarray(hard, dtype=float), np.asarray(g, dtype=float), np.asarray(ok, dtype=bool)
+    excess = np.sum(np.maximum(0.0, g), axis=-1) if g.shape[-1:] != (0,) else np.zeros(hard.shape)
+    bad = ~ok | ~np.isfinite(hard) | ~np.all(np.isfinite(g), axis=-1)
+    return np.where(bad, -9.0, np.where(excess > 0, -(1.0 + np.minimum(excess, 7.0)), hard))
 
 
 def _feasible_draws(run: _Run, rng: np.random.Generator, n: int) -> np.ndarray | None:
@@ -328,9 +390,12 @@ def _random(run: _Run, seed: int) -> dict:
     return {"populations": batches, "population": POPULATION}
 
 
-def _cma(run: _Run, seed: int, until: float, x0=None, after_first: Callable[[], None] | None = None) -> dict:
+def _cma(run: _Run, seed: int, until: float, x0=None, after_first: Callable[[], None] | None = None,
+         score: Callable | None = None) -> dict:
     """CMA-ES on the unit cube until ``until`` seconds of the budget; restarts on its own stops.
-    ``after_first()`` is called once the first generation is counted."""
+    ``after_first()`` is called once the first generation is counted. ``score(thetas)``: the
+    generation's scores, or None to stop (default: exact counts, :meth:`_Run.count`)."""
+    score = run.count if score is None else score
     try:
         import cma
     except ImportError:  # an optional dependency (the ``bench`` extra)
@@ -343,11 +408,11 @@ def _cma(run: _Run, seed: int, until: float, x0=None, after_first: Callable[[], 
                                       {"bounds": [0.0, 1.0], "seed": int(rng.integers(1, 2**31 - 1)), "verbose": -9})
         while not es.stop():
             if gens and run.budget.elapsed() >= until:  # the first generation always runs (budget allowing)
-                return {"generations": gens, "restarts": restarts, "popsize": es.popsize}
+                return {"generations": gens, "restarts": restarts, "popsize": es.popsize, "sigma": float(es.sigma)}
             X = es.ask()
-            scores = run.count(run.theta_of(np.asarray(X)))
+            scores = score(run.theta_of(np.asarray(X)))
             if scores is None:
-                return {"generations": gens, "restarts": restarts, "popsize": es.popsize}
+                return {"generations": gens, "restarts": restarts, "popsize": es.popsize, "sigma": float(es.sigma)}
             es.tell(X, [-float(s) for s in scores])
             gens += 1
             if gens == 1 and after_first is not None:
@@ -441,8 +506,26 @@ def _recommended(run: _Run, seed: int, gradient: bool) -> dict:
         _jacobians[problem] = fut
         compiling.append(fut)
 
-    info = {"global": _cma(run, seed, GLOBAL_FRACTION * run.budget.seconds,
-                           after_first=compile_jacobian if gradient else None)}
+    pop = popsize(d)
+    info = {}
+    if problem.goal.kind == "count" and not problem.hinf:
+        # the start's exact count: the baseline, and what an exact count costs here
+        th0 = np.asarray(problem.parametrization.init(), dtype=np.float64)
+        if run.count(th0[None]) is not None:
+            t_exact = run.budget._last[("exact", 1)]
+            info["start"] = {"score": run.best_score, "exact_s": round(t_exact, 3)}
+            if GLOBAL_FRACTION * run.budget.seconds < SCREEN_GENERATIONS * pop * t_exact:
+                # too few exact generations fit the global phase: screen on the surrogate
+                # where it is much cheaper than an exact count
+                if gradient:
+                    compile_jacobian()
+                if run.screen(th0[None], run.budget.seconds) is not None:
+                    t_sur = run.budget._last["surrogate"]
+                    info["start"]["surrogate_s"] = round(t_sur, 3)
+                    if t_sur <= SCREEN_COST * t_exact:
+                        return {**info, **_screened(run, rng, t_exact, compiling[0] if gradient else None)}
+    info["global"] = _cma(run, seed, GLOBAL_FRACTION * run.budget.seconds,
+                          after_first=compile_jacobian if gradient and not compiling else None)
     info["global"]["best_score"] = run.best_score
     info["global"]["elapsed_s"] = round(run.budget.elapsed(), 3)
     if gradient and not compiling:  # the global phase ended within its first generation
@@ -459,7 +542,6 @@ def _recommended(run: _Run, seed: int, gradient: bool) -> dict:
         if len(starts) == STARTS:
             break
     scale = [1.0] * len(starts)
-    pop = popsize(d)
     t_phase = run.budget.elapsed()
     iterations, moves = 0, 0
     while starts:
@@ -505,6 +587,65 @@ def _recommended(run: _Run, seed: int, gradient: bool) -> dict:
                                "gradient": gradient}}
 
 
+def _screened(run: _Run, rng: np.random.Generator, t_exact: float, jac_future) -> dict:
+    """The recommended tuner where exact counts are dear: line searches from the start on the
+    surrogate (along its normalized ascent, or random directions without ``jac_future``, the
+    ablation), then exact counts of the surrogate's best designs, best first, with the time of
+    :data:`VERIFY` exact counts kept for them."""
+    problem = run.problem
+    d = len(run.lo)
+    n = popsize(d)
+    until = run.budget.seconds - VERIFY * t_exact
+    t_global = run.budget.elapsed() + GLOBAL_FRACTION * max(0.0, until - run.budget.elapsed())
+    glob = _cma(run, int(rng.integers(2**31 - 1)), t_global, score=lambda th: run.screen(th, until))
+    k, s0 = max(run.screened.items(), key=lambda kv: kv[1])
+    start = (np.asarray(k), s0)
+    jac = None if jac_future is None else jac_future.result()
+    # the line's steps span CMA-ES's step size where the global phase ended
+    sigma = glob.get("sigma", 0.25)
+    steps = np.geomspace(sigma / 8.0, 2.0 * sigma, n)
+    scale, iterations, moves = 1.0, 0, 0
+    t_phase = run.budget.elapsed()
+    while run.budget.fits(0.0, until):
+        frac = min(1.0, (run.budget.elapsed() - t_phase) / max(1e-9, until - t_phase))
+        T = _TEMPERATURE[0] * (_TEMPERATURE[1] / _TEMPERATURE[0]) ** frac
+        line_s = n * run.budget._last.get("surrogate", 0.0)  # the line search after the direction
+        if jac is not None:
+            if not run.budget.fits(run.budget._last.get("gradient", 0.0) + line_s, until):
+                break
+            t0 = time.perf_counter()
+            mj = evaluate_jacobian(problem, start[0], jac)
+            run.budget.spent("gradient", t0)
+            run.budget.counts["surrogate_simulations"] += 1
+            run.budget.counts["gradient_evaluations"] += 1
+            u_dir = _constrained(problem, mj, normalized_ascent(mj, T, run.width)[0], run.width)
+        else:
+            v = rng.standard_normal(d)
+            u_dir = v / np.linalg.norm(v)
+        cands = run.theta_of(run.u_of(start[0]) + steps[:, None] * scale * u_dir[None, :])
+        scores = run.screen(cands, until)
+        if scores is None:
+            break
+        iterations += 1
+        b = int(np.argmax(scores))
+        if scores[b] > start[1]:
+            start = (cands[b], float(scores[b]))
+            scale = min(8.0, scale * 2.0) if b == n - 1 else scale
+            moves += 1
+        else:
+            scale = max(1.0 / 16.0, scale / 2.0)
+    # the surrogate's best designs, counted exactly one at a time while the budget allows
+    ranked = sorted(((sc, k) for k, sc in run.screened.items() if sc >= 0 and k not in run.seen), reverse=True)
+    verified = 0
+    for _, k in ranked:
+        if run.count(np.asarray(k)[None]) is None:
+            break
+        verified += 1
+    return {"screen": {"global": glob, "iterations": iterations, "moves": moves, "screened": len(run.screened),
+                       "verified": verified, "best_surrogate": start[1], "gradient": jac is not None,
+                       "search_until_s": round(until, 3)}}
+
+
 _jacobians: dict = {}  # problem -> Future of its compiled margin Jacobian (cold_start() drops them)
 
 
@@ -539,6 +680,7 @@ def cold_start() -> None:
     as a fresh process would (benchmarks run the methods one after another in one process)."""
     jax.clear_caches()
     _jacobians.clear()
+    _surrogate_score_fn.cache_clear()
     _population_ran.clear()
     _sweep_ran.clear()
 
