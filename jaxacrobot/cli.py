@@ -115,19 +115,25 @@ def _cmd_info(args) -> int:
     return 0
 
 
-def _with_bar(label: str, unit: str, run):
+def _with_bar(label: str, unit: str, run, proof: str | None = None):
     """``run(progress=...)`` with a progress bar on a terminal, bad input as a UsageError (e.g. no
     stabilizing design at this set point). Without a bar to draw the sweep runs without its
     progress callback: a program with host callbacks is never stored in the persistent
-    compilation cache."""
+    compilation cache. ``proof``: the label of a second bar, over the layers of a layered proof,
+    passed as ``run(progress=..., proof_progress=...)``."""
     from jaxacrobot.drivers.output import Progress
 
     bar = Progress(label, unit=unit)
+    second = None if proof is None else Progress(proof, unit="layers")
     try:
         with _usage_errors(ValueError):
-            return run(progress=bar if bar.enabled else None)
+            if second is None:
+                return run(progress=bar if bar.enabled else None)
+            return run(progress=bar if bar.enabled else None, proof_progress=second if second.enabled else None)
     finally:
         bar.close()
+        if second is not None:
+            second.close()
 
 
 def _run_map(spec, out_dir, label: str, args) -> dict:
@@ -138,7 +144,8 @@ def _run_map(spec, out_dir, label: str, args) -> dict:
 
     # matplotlib imports in a thread while the devices sweep (and hold no GIL), not before
     doc = _with_bar(label, "initial conditions",
-                    lambda progress: run_roa(spec, progress=progress, before_sweep=figures.prefetch))
+                    lambda progress, **kw: run_roa(spec, progress=progress, before_sweep=figures.prefetch, **kw),
+                    proof=f"proof {spec.name or label}" if spec.proof.kind == "layers" else None)
     doc["provenance"] = _provenance(args, hinf=doc["design"]["kind"] == "hinf")
     _write(out_dir, {
         "roa.json": json_bytes(doc),
@@ -197,15 +204,9 @@ def _cmd_volume(args) -> int:
     figures.prefetch()
     samples_tmp = _samples_folder(args.out) if args.save_samples else None
     try:
-        from jaxacrobot.drivers.output import Progress
-
-        proof_bar = Progress(f"proof {spec.name or args.config}", unit="layers")
-        try:
-            doc = _with_bar(f"volume {spec.name or args.config}", "samples",
-                            lambda progress: run_volume(spec, progress=progress, samples_dir=samples_tmp,
-                                                        proof_progress=proof_bar if proof_bar.enabled else None))
-        finally:
-            proof_bar.close()
+        doc = _with_bar(f"volume {spec.name or args.config}", "samples",
+                        lambda progress, **kw: run_volume(spec, progress=progress, samples_dir=samples_tmp, **kw),
+                        proof=f"proof {spec.name or args.config}" if spec.proof.kind == "layers" else None)
         doc["provenance"] = _provenance(args, hinf=doc["design"]["kind"] == "hinf")
         files = {"volume.json": json_bytes(doc),
                  "volume_history.png": lambda path: figures.plot_volume_history(doc, path),

@@ -216,7 +216,7 @@ def test_volume_command(tmp_path):
     cfg = str(CONFIGS / "volume_spong.toml")
     run = subprocess.run([sys.executable, "-m", "jaxacrobot", "volume", cfg, "--out", str(tmp_path / "vol"),
                           "--samples", "1024", "--set", "volume.replicates=8", "--set", "volume.slice_points=5",
-                          "--set", "volume.proof=layers", "--set", "volume.proof_max_ratio=1.3",
+                          "--set", "proof.kind=layers", "--set", "proof.max_ratio=1.3",
                           "--save-samples"], capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr[-2000:]
     out = tmp_path / "vol"
@@ -248,8 +248,9 @@ def test_volume_command(tmp_path):
 @pytest.mark.parametrize("override, key", [("volume.samples=1000", "volume.samples"),
                                            ("volume.q1dot_rad_s=[2, -2]", "volume.q1dot_rad_s"),
                                            ("volume.tau2_Nm=[-1, 1]", "volume.tau2_Nm"),
-                                           ("volume.proof=sos", "volume.proof"),
-                                           ("volume.proof_max_ratio=1", "volume.proof_max_ratio")])
+                                           ("proof.kind=sos", "proof.kind"),
+                                           ("proof.max_ratio=1", "proof.max_ratio"),
+                                           ("volume.proof=\"layers\"", "volume.proof")])
 def test_volume_config_errors_name_the_key(tmp_path, override, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         from jaxacrobot.drivers.volume import VolumeSpec
@@ -300,6 +301,35 @@ def test_map_section_is_the_proven_set_in_the_map_plane(spong, velocities):
     direct = np.einsum("bi,ij,bj->b", d, cert.P, d) <= cert.proven_level
     section = np.einsum("bi,ij,bj->b", y - c, S, y - c) <= level
     assert 0 < direct.sum() < 4000 and np.array_equal(direct, section)
+
+
+def test_roa_map_draws_the_layered_proven_set(tmp_path):
+    """``proof.kind = "layers"`` on a map: ``certificate.layers`` holds the layered proof (one layer
+    of ratio 1.3) and its section in the map's plane, which contains the certificate's; every grid
+    point inside it converged; the figure draws both outlines."""
+    from jaxacrobot.drivers import figures
+    from jaxacrobot.drivers.roa import RoaSpec, run_roa
+
+    spec = load_toml(RoaSpec, CONFIGS / "fig2_spong_lqr.toml",
+                     ("grid.q1_deg=[-2.5, 2.5, 0.125]", "grid.q2_deg=[-5, 5, 0.25]", "proof.kind=\"layers\"",
+                      "proof.max_ratio=1.3"))
+    doc = run_roa(spec)
+    cert, lay = doc["certificate"], doc["certificate"]["layers"]
+    assert lay["levels"] == [lay["inner_level"], lay["level"]] and lay["proven_level"] == lay["level"]
+    assert lay["inner_level"] == cert["proven_level"] and lay["level"] == pytest.approx(1.3 * cert["proven_level"])
+    a, b = cert["section"], lay["section"]
+    assert np.allclose(a["S"], b["S"]) and np.allclose(a["center_rad"], b["center_rad"])
+    assert b["level"] > a["level"] > 0  # the same ellipse, larger
+    y = np.radians(np.stack(np.meshgrid(doc["q1_offsets_deg"], doc["q2_offsets_deg"], indexing="ij"), axis=-1))
+    d = y - np.asarray(b["center_rad"])
+    inside = np.einsum("...i,ij,...j->...", d, np.asarray(b["S"]), d) <= b["level"]
+    conv = np.asarray(doc["converged"], dtype=bool)
+    assert inside.sum() > 40 and conv[inside].all()  # a thin, tilted ellipse
+    figures.plot_map(doc, tmp_path / "roa.png")
+    assert (tmp_path / "roa.png").stat().st_size > 0
+    band = load_toml(RoaSpec, CONFIGS / "fig2_spong_lqr.toml", ("grid.q1_deg=[-10, 10, 10]",
+                                                                "grid.q2_deg=[-20, 20, 20]"))
+    assert "layers" not in run_roa(band)["certificate"]  # the default: the certificate's set alone
 
 
 def test_certified_set_volume_and_interior(spong):
@@ -394,8 +424,7 @@ def test_volume_goal_trains_on_a_fixed_sample_and_counts_it_exactly():
 @pytest.mark.parametrize("override, key", [("goal.kind=\"count\"", "goal.kind"),
                                            ("volume.training_samples=3", "volume.training_samples"),
                                            ("volume.tau2_Nm=[-1, 1]", "volume.tau2_Nm"),
-                                           ("volume.proof=sos", "volume.proof"),
-                                           ("volume.proof_max_ratio=1", "volume.proof_max_ratio")])
+                                           ("volume.proof=\"layers\"", "volume.proof")])
 def test_volume_goal_config_errors(override, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         _tune_volume_spec(override)

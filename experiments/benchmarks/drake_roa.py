@@ -9,7 +9,7 @@ a quadratic Lyapunov function in the offsets ``z = x - x_eq`` (rad, rad/s):
   and inside the 5-degree tolerance band (docs/certificate.md);
 * ``jaxacrobot_layers``: the larger sublevel set of the same ``V`` that
   :func:`jaxacrobot.roa.prove_basin` proves inside the basin by layers of decrease beyond
-  ``E_c`` (the same step, the paper's criteria and horizon; ``volume.proof = "layers"``);
+  ``E_c`` (the same step, the paper's criteria and horizon; ``proof.kind = "layers"``);
 * ``drake``: ``pydrake.systems.analysis.RegionOfAttraction`` (sum-of-squares, its default
   options: the linearization's quadratic Lyapunov candidate and the largest level that SOS
   proves ``Vdot < 0`` on), on the closed loop's third-order Taylor polynomial about the upright
@@ -117,8 +117,8 @@ def main() -> None:
     import numpy as np
 
     jax.config.update("jax_enable_x64", True)
-    from jaxacrobot.drivers.roa import reference, setup
-    from jaxacrobot.drivers.volume import VolumeSpec, layers_document, proven_layers
+    from jaxacrobot.drivers.roa import layers_document, proven_layers, reference, setup
+    from jaxacrobot.drivers.volume import VolumeSpec
     from jaxacrobot.roa import sweep
     from jaxacrobot.roa.certificate import Certificate
     from jaxacrobot.roa.volume import box_bounds, certified_set
@@ -131,7 +131,7 @@ def main() -> None:
     ours_s = time.perf_counter() - t0
     box = spec.volume.box
     ours = certified_set(ref.certificate, s.x_eq, box, s.plant.state_names)
-    layers = proven_layers(spec, s, ref, spec.volume.proof_max_ratio)
+    layers = proven_layers(spec, s, ref, spec.proof.max_ratio)
     ours_layers = certified_set(layers, s.x_eq, box, s.plant.state_names)
     S = np.asarray(drake["S"])
     as_cert = Certificate(P=S, level=1.0, xi_eq=np.asarray(s.x_eq), samples=0, proven_level=1.0)

@@ -36,7 +36,8 @@ def _pyplot():
 
 def plot_map(doc: dict, path=None, ax=None):
     """Hollow diamonds on converged cells, red crosses on fragile cells, a solid diamond at the set point,
-    and the certificate's proven set in the map's plane (red outline; ``certificate.section``).
+    the certificate's proven set in the map's plane (red outline; ``certificate.section``) and,
+    with ``proof.kind = "layers"``, the set proven beyond it (orange, dashed; ``certificate.layers``).
 
     Args:
         doc: an ``roa.json`` document (see :func:`jaxacrobot.drivers.roa.run_roa`).
@@ -66,15 +67,19 @@ def plot_map(doc: dict, path=None, ax=None):
         ax.scatter(q1s + d1[fi], q2s + d2[fj], marker="x", s=size, c="tab:red", linewidths=0.9,
                    label=f"fragile ({len(fi)}: count {lo}-{hi})")
     ax.scatter([q1s], [q2s], marker="D", s=size * 1.6, c="k", label="set point")
-    sec = (doc.get("certificate") or {}).get("section")
-    if sec is not None and sec["level"] > 0:
-        # (y - center)^T S (y - center) = level, y the angle offsets (rad): L^T-scaled unit circle
-        t = np.linspace(0.0, 2.0 * np.pi, 241)
-        L = np.linalg.cholesky(np.asarray(sec["S"]))
-        y = np.asarray(sec["center_rad"])[:, None] + math.sqrt(sec["level"]) * np.linalg.solve(
-            L.T, np.stack([np.cos(t), np.sin(t)]))
-        ax.plot(q1s + np.degrees(y[0]), q2s + np.degrees(y[1]), "-", color="tab:red", lw=1.0,
-                label="proven set (certificate)", zorder=3)
+    cert = doc.get("certificate") or {}
+    layers = cert.get("layers") or {}
+    ratio = (layers.get("proven_level") or 0.0) / (cert.get("proven_level") or math.inf)
+    outlines = ((cert.get("section"), "tab:red", "-", "proven set (certificate)"),
+                (layers.get("section"), "tab:orange", "--", f"proven set (layers, {ratio:.3g} x its level)"))
+    for sec, color, style, what in outlines:
+        if sec is not None and sec["level"] > 0:
+            # (y - center)^T S (y - center) = level, y the angle offsets (rad): L^T-scaled unit circle
+            t = np.linspace(0.0, 2.0 * np.pi, 241)
+            L = np.linalg.cholesky(np.asarray(sec["S"]))
+            y = np.asarray(sec["center_rad"])[:, None] + math.sqrt(sec["level"]) * np.linalg.solve(
+                L.T, np.stack([np.cos(t), np.sin(t)]))
+            ax.plot(q1s + np.degrees(y[0]), q2s + np.degrees(y[1]), style, color=color, lw=1.0, label=what, zorder=3)
     ax.set_xlim(q1s + d1[0] - 10, q1s + d1[-1] + 10)
     ax.set_ylim(q2s + d2[0] - 10, q2s + d2[-1] + 10)
     ax.set_xlabel("q1 (deg)")

@@ -32,6 +32,9 @@ document. Config schema (every table but ``[model]`` and ``[controller]`` is opt
     devices = 0        # 0 = all devices
     early_retirement = true   # false: every initial condition runs to the horizon
     fragility_rad = 1e-9      # rerun from q1 + this and q2 + this; cells that flip are fragile (0 = skip)
+    [proof]            # the proven inner set beside the certificate's (needs sim.early_retirement):
+    kind = "band"      # "band": the certificate's alone; "layers": roa.prove_basin's layers of
+    max_ratio = 400.0  # decrease beyond it, up to this many times its level (minutes; kept by drivers.memo)
 """
 
 import dataclasses
@@ -49,6 +52,7 @@ from jaxacrobot.model.equilibria import SetPoint
 from jaxacrobot.model.params import AcrobotParams
 from jaxacrobot.model.plant import Plant, PlantSpec, make_plant
 from jaxacrobot.model.presets import PRESETS
+from jaxacrobot.roa.basin import DEFAULT_RATIO, prove_basin
 from jaxacrobot.roa.certificate import certify
 from jaxacrobot.roa.fragile import compare, count_range, perturbed
 from jaxacrobot.roa.grid import GridSpec, make_grid
@@ -59,7 +63,31 @@ from jaxacrobot.roa.volume import proven_section
 from jaxacrobot.sim.integrate import whole_steps
 from jaxacrobot.spec import FieldError, dump
 
-__all__ = ["RoaSpec", "Setup", "setup", "Reference", "reference", "run_roa", "response_document", "model_document", "design_document"]
+__all__ = ["RoaSpec", "ProofOptions", "Setup", "setup", "Reference", "reference", "run_roa", "response_document",
+           "model_document", "design_document", "proven_layers", "layers_document", "map_section"]
+
+
+@dataclasses.dataclass(frozen=True)
+class ProofOptions:
+    """The ``[proof]`` table: which proven inner set a map or a volume records.
+
+    Attributes:
+        kind: ``"band"``, the early-retirement certificate's set (inside the tolerance band);
+            ``"layers"``, also the larger set that :func:`jaxacrobot.roa.basin.prove_basin` proves
+            by layers of decrease beyond it (minutes on Spong's loop).
+        max_ratio: with ``"layers"``, the largest level tried over the certificate's (> 1).
+    """
+
+    kind: str = "band"
+    max_ratio: float = 400.0
+
+    def __post_init__(self):
+        if self.kind not in ("band", "layers"):
+            raise FieldError("ProofOptions", "kind", f"expected \"band\" or \"layers\", got {self.kind!r}")
+        r = self.max_ratio
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not (math.isfinite(r) and r > 1):
+            raise FieldError("ProofOptions", "max_ratio", f"expected a number > 1, got {r!r}")
+        object.__setattr__(self, "max_ratio", float(r))
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -76,6 +104,7 @@ class RoaSpec:
         grid: the initial conditions.
         criteria: the paper's criteria.
         sim: the integration.
+        proof: the proven inner set recorded beside the certificate's.
         name: a label for outputs.
     """
 
@@ -86,6 +115,7 @@ class RoaSpec:
     grid: GridSpec = GridSpec()
     criteria: Criteria = Criteria()
     sim: SimOptions = SimOptions()
+    proof: ProofOptions = ProofOptions()
     name: str = ""
 
     def __post_init__(self):
@@ -190,6 +220,32 @@ def map_section(cert, x_eq, velocities) -> dict:
     return {"center_rad": center.tolist(), "S": S.tolist(), "level": level}
 
 
+def proven_layers(spec: RoaSpec, s: Setup, ref: Reference, max_ratio: float, progress=None):
+    """The loop's :func:`~jaxacrobot.roa.basin.prove_basin` beyond ``ref``'s certificate (kept by
+    :mod:`jaxacrobot.drivers.memo` like the certificate), or the certificate when the loop has too
+    many states for the layers. ``progress(done, total)`` over the layers."""
+    cert, crit, dt = ref.certificate, spec.criteria, spec.sim.dt
+    q1 = ref.q1_star
+
+    def compute():
+        total = max(1, math.ceil(math.log(max_ratio) / math.log(DEFAULT_RATIO) - 1e-9))
+        report = None if progress is None else (lambda ratio, layers, enclosures: progress(min(layers, total), total))
+        return prove_basin(s.plant, s.controller, cert, dt=dt, horizon_s=crit.horizon_s, limit_deg=crit.limit_deg,
+                           q1_star=q1, max_ratio=max_ratio, progress=report)
+
+    out = memo.cached("basin", (s.plant, s.controller, cert.P, cert.xi_eq, cert.proven_level, dt, crit.horizon_s,
+                                crit.limit_deg, q1, max_ratio), compute)
+    return cert if out is None else out
+
+
+def layers_document(b) -> dict:
+    """The layered proof's levels, decreases and costs (``roa.json``'s ``certificate.layers``,
+    ``volume.json``'s ``certified.layers``)."""
+    return {"level": b.level, "inner_level": b.inner_level, "levels": list(b.levels), "decrease": list(b.decrease),
+            "steps": b.steps, "horizon_steps": b.horizon_steps, "pieces": b.pieces, "enclosures": b.enclosures,
+            "q1_extent_deg": math.degrees(b.q1_extent), "stopped": b.stopped, "elapsed_s": round(b.elapsed_s, 3)}
+
+
 def model_document(p: AcrobotParams) -> dict:
     """The model's fields as written in result files (the actuator as a nested table)."""
     return dump(p)
@@ -201,7 +257,7 @@ def design_document(design) -> dict:
 
 
 def run_roa(spec: RoaSpec, *, progress=None, controller: Controller | None = None,
-            synthesis: dict | None = None, before_sweep=None) -> dict:
+            synthesis: dict | None = None, before_sweep=None, proof_progress=None) -> dict:
     """Run the experiment's sweep; returns the ``roa.json`` document.
 
     Args:
@@ -211,6 +267,8 @@ def run_roa(spec: RoaSpec, *, progress=None, controller: Controller | None = Non
         synthesis: with ``controller``, what its synthesis reported (e.g. gamma), for the document.
         before_sweep: optional callable (no arguments) called just before the sweep runs, when
             the host is about to wait on the devices (the CLI starts importing matplotlib there).
+        proof_progress: optional ``progress(done, total)`` over the layers of ``proof.kind =
+            "layers"``.
     """
     t0 = time.perf_counter()
     s = setup(spec, controller)
@@ -235,6 +293,17 @@ def run_roa(spec: RoaSpec, *, progress=None, controller: Controller | None = Non
                 progress=progress, q1_star=q1_star)
     conv = res.converged[:n].reshape(grid.shape)
     frag = compare(res.converged[:n], res.converged[n:], delta, res.elapsed_s) if delta > 0 else None
+    certificate = None
+    if cert is not None:
+        certificate = {"level": cert.level, "proven_level": cert.proven_level, "samples": cert.samples,
+                       "section": map_section(cert, x_eq, spec.grid.velocities)}
+        if spec.proof.kind == "layers":
+            b = proven_layers(spec, s, ref, spec.proof.max_ratio, proof_progress)
+            if b is not cert:  # None: the loop has too many states for the layers
+                certificate["layers"] = {**layers_document(b), "proven_level": b.proven_level,
+                                         "section": map_section(b, x_eq, spec.grid.velocities)}
+            else:
+                certificate["layers"] = None
     return {
         "name": spec.name,
         "q1_offsets_deg": grid.q1_offsets_deg.tolist(),
@@ -261,9 +330,7 @@ def run_roa(spec: RoaSpec, *, progress=None, controller: Controller | None = Non
         "synthesis": synthesis,
         "criteria": {**dump(criteria), "reference_used": "rest" if use_rest else "set_point"},
         "sim": {**dump(spec.sim), "integrator": "rk4", "dtype": "float64"},
-        "certificate": None if cert is None else {"level": cert.level, "proven_level": cert.proven_level,
-                                                  "samples": cert.samples,
-                                                  "section": map_section(cert, x_eq, spec.grid.velocities)},
+        "certificate": certificate,
         "set_point_deg": [math.degrees(x_eq[0]), math.degrees(x_eq[1])],
         "closed_loop_equilibrium": {k: v for k, v in rest.items() if k != "xi"},
     }

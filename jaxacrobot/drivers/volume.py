@@ -16,31 +16,29 @@ set point, plant, criteria, sim; its ``[grid]`` is not used) plus a ``[volume]``
     # P1_Pa = [-1e4, 1e4]      # tau2 on the lag plant, P1, P2 on the pneumatic plant
     slice_velocities_rad_s = [-1.0, 0.0, 1.0]   # the figure's (q1, q2) slices at these
     slice_points = 25          # q1dot x q2dot velocities, points per axis (0 = no slices)
-    proof = "band"             # the proven inner set: the certificate's ("band") or the
-                               # layered decrease beyond it ("layers", roa.basin; minutes)
-    proof_max_ratio = 400.0    # "layers": the largest level tried, over the certificate's
 
-:func:`run_volume` returns ``volume.json``'s document (:mod:`jaxacrobot.roa.volume` for the
-estimator and its interval).
+The ROA config's ``[proof]`` table (:class:`~jaxacrobot.drivers.roa.ProofOptions`) chooses the
+proven set recorded as ``certified``: ``kind = "layers"``, the set proven by layers of decrease
+beyond the certificate's; ``"band"`` (the default), the certificate's. :func:`run_volume` returns
+``volume.json``'s document (:mod:`jaxacrobot.roa.volume` for the estimator and its interval).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 
 import numpy as np
 
 from jaxacrobot.control.controllers import to_dict
 from jaxacrobot.drivers import memo
-from jaxacrobot.drivers.roa import RoaSpec, design_document, model_document, reference, setup
-from jaxacrobot.roa.basin import DEFAULT_RATIO, prove_basin
+from jaxacrobot.drivers.roa import (RoaSpec, design_document, layers_document, model_document, proven_layers,
+                                    reference, setup)
 from jaxacrobot.roa.sweep import sweep
 from jaxacrobot.roa.volume import SampleStore, VolumeBox, box_bounds, certified_set, velocity_slices, volume
 from jaxacrobot.spec import FieldError, dump
 
-__all__ = ["VolumeOptions", "VolumeSpec", "run_volume", "check_box_states", "proven_layers", "layers_document"]
+__all__ = ["VolumeOptions", "VolumeSpec", "run_volume", "check_box_states"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,10 +52,6 @@ class VolumeOptions(VolumeBox):
         batch: at most this many runs per sweep.
         slice_velocities_rad_s: velocities of the figure's slices (each pair ``(q1dot, q2dot)``).
         slice_points: points per axis of each slice (0: no slices).
-        proof: the proven inner set recorded as ``certified``: ``"band"``, the early-retirement
-            certificate's set (inside the tolerance band); ``"layers"``, the larger set that
-            :func:`jaxacrobot.roa.basin.prove_basin` proves by layers of decrease beyond it.
-        proof_max_ratio: with ``"layers"``, the largest level tried over the certificate's (> 1).
     """
 
     samples: int = 65536
@@ -66,17 +60,9 @@ class VolumeOptions(VolumeBox):
     batch: int = 65536
     slice_velocities_rad_s: tuple[float, ...] = (-1.0, 0.0, 1.0)
     slice_points: int = 25
-    proof: str = "band"
-    proof_max_ratio: float = 400.0
 
     def __post_init__(self):
         super().__post_init__()
-        if self.proof not in ("band", "layers"):
-            raise FieldError("VolumeOptions", "proof", f"expected \"band\" or \"layers\", got {self.proof!r}")
-        r = self.proof_max_ratio
-        if isinstance(r, bool) or not isinstance(r, (int, float)) or not (math.isfinite(r) and r > 1):
-            raise FieldError("VolumeOptions", "proof_max_ratio", f"expected a number > 1, got {r!r}")
-        object.__setattr__(self, "proof_max_ratio", float(r))
         for name, lo in (("samples", 2), ("replicates", 2), ("seed", 0), ("batch", 1), ("slice_points", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
@@ -127,7 +113,8 @@ def run_volume(spec: VolumeSpec, *, progress=None, samples_dir=None, proof_progr
     Args:
         spec: the experiment.
         progress: optional ``progress(done, total)`` over the samples (host side).
-        proof_progress: optional ``progress(done, total)`` over the layers of ``proof = "layers"``.
+        proof_progress: optional ``progress(done, total)`` over the layers of ``proof.kind =
+            "layers"``.
         samples_dir: a folder that receives every sample's offsets and outcome as they run
             (:class:`~jaxacrobot.roa.volume.SampleStore`; ``volume.json``'s ``sample_files``).
     """
@@ -153,8 +140,9 @@ def run_volume(spec: VolumeSpec, *, progress=None, samples_dir=None, proof_progr
                   "converged": conv.astype(int).tolist(), "counts": conv.sum(axis=(2, 3)).tolist(),
                   "sweep_s": round(out.elapsed_s, 4)}
     proven, layers = ref.certificate, None
-    if opts.proof == "layers" and ref.certificate is not None:
-        proven = layers = proven_layers(spec, s, ref, opts.proof_max_ratio, proof_progress)
+    if spec.proof.kind == "layers" and ref.certificate is not None:
+        proven = proven_layers(spec, s, ref, spec.proof.max_ratio, proof_progress)
+        layers = None if proven is ref.certificate else proven  # the certificate: too many states for layers
     cs = certified_set(proven, s.x_eq, opts.box, s.plant.state_names, seed=opts.seed)
     certified = None if cs is None else {
         "fraction": cs.fraction, "exact": cs.exact, "ci95": list(cs.ci95), "level": cs.level,
@@ -193,28 +181,3 @@ def run_volume(spec: VolumeSpec, *, progress=None, samples_dir=None, proof_progr
         "sim": {**dump(spec.sim), "integrator": "rk4", "dtype": "float64"},
         "set_point_deg": np.degrees(s.x_eq[:2]).tolist(),
     }
-
-
-def proven_layers(spec: RoaSpec, s, ref, max_ratio: float, progress=None):
-    """The loop's :func:`~jaxacrobot.roa.basin.prove_basin` beyond ``ref``'s certificate (kept by
-    :mod:`jaxacrobot.drivers.memo` like the certificate), or the certificate when the loop has too
-    many states for the layers."""
-    cert, crit, dt = ref.certificate, spec.criteria, spec.sim.dt
-    q1 = ref.q1_star
-
-    def compute():
-        total = max(1, math.ceil(math.log(max_ratio) / math.log(DEFAULT_RATIO) - 1e-9))
-        report = None if progress is None else (lambda ratio, layers, enclosures: progress(min(layers, total), total))
-        return prove_basin(s.plant, s.controller, cert, dt=dt, horizon_s=crit.horizon_s, limit_deg=crit.limit_deg,
-                           q1_star=q1, max_ratio=max_ratio, progress=report)
-
-    out = memo.cached("basin", (s.plant, s.controller, cert.P, cert.xi_eq, cert.proven_level, dt, crit.horizon_s,
-                                crit.limit_deg, q1, max_ratio), compute)
-    return cert if out is None else out
-
-
-def layers_document(b) -> dict:
-    """``volume.json``'s ``certified.layers``: the layered proof's levels, decreases and costs."""
-    return {"level": b.level, "inner_level": b.inner_level, "levels": list(b.levels), "decrease": list(b.decrease),
-            "steps": b.steps, "horizon_steps": b.horizon_steps, "pieces": b.pieces, "enclosures": b.enclosures,
-            "q1_extent_deg": math.degrees(b.q1_extent), "stopped": b.stopped, "elapsed_s": round(b.elapsed_s, 3)}
