@@ -200,9 +200,9 @@ def _cmd_volume(args) -> int:
     from jaxacrobot.spec import dump, to_toml
 
     spec = _load(VolumeSpec, args.config, overrides)
+    samples_tmp = _samples_folder(args.out) if args.save_samples else None  # a bad --out: before anything starts
     _prefetch_provenance()
     figures.prefetch()
-    samples_tmp = _samples_folder(args.out) if args.save_samples else None
     try:
         doc = _with_bar(f"volume {spec.name or args.config}", "samples",
                         lambda progress, **kw: run_volume(spec, progress=progress, samples_dir=samples_tmp, **kw),
@@ -231,17 +231,12 @@ def _cmd_volume(args) -> int:
 def _samples_folder(out_dir):
     """A temporary folder beside ``--out`` that per-sample files stream into (process 0 only;
     None on the others), moved into ``--out/samples/`` with the other outputs."""
-    import tempfile
+    from jaxacrobot.drivers.output import staging_folder
 
-    from jaxacrobot.distributed import is_writer
-
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out: {out} exists and is not a directory")
-    if not is_writer():
-        return None
-    out.parent.mkdir(parents=True, exist_ok=True)
-    return Path(tempfile.mkdtemp(prefix=f".{out.name}.samples-", dir=out.parent))
+    try:
+        return staging_folder(out_dir, "samples")
+    except ValueError as err:
+        raise UsageError(str(err)) from None
 
 
 def _cmd_response(args) -> int:

@@ -118,3 +118,24 @@ def test_the_command_keeps_its_programs_in_the_persistent_cache(tmp_path):
     mine = _roa(tmp_path, "mine", {**env, "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "mine_xla")})
     assert mine == cold and any((tmp_path / "mine_xla").iterdir())
     assert sorted(p.name for p in xla.iterdir()) == stored
+
+
+def test_outputs_are_staged_beside_out_and_a_file_in_its_place_is_refused(tmp_path):
+    """``write_outputs`` and ``--save-samples`` share ``staging_folder``: a hidden folder beside
+    ``--out``; a file where ``--out`` should be is a ValueError (the CLI: status 2) and nothing
+    is written."""
+    from jaxacrobot.drivers.output import staging_folder, write_outputs
+
+    out = tmp_path / "run"
+    tmp = staging_folder(out, "samples")
+    assert tmp.parent == tmp_path and tmp.name.startswith(".run.samples-") and tmp.is_dir()
+    write_outputs(out, {"a.json": b"{}", "maps/b.txt": b"x"})
+    assert (out / "maps" / "b.txt").read_bytes() == b"x"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [tmp.name, "run"]  # write_outputs' own is gone
+    blocker = tmp_path / "file"
+    blocker.write_text("keep")
+    for call in (lambda: staging_folder(blocker), lambda: write_outputs(blocker, {"a.json": b"{}"})):
+        with pytest.raises(ValueError, match="^--out: .* exists and is not a directory"):
+            call()
+    assert blocker.read_text() == "keep"
+    assert main(["volume", "experiments/configs/volume_spong.toml", "--out", str(blocker), "--save-samples"]) == 2

@@ -13,7 +13,7 @@ from typing import Callable, Union
 
 from jaxacrobot.distributed import is_writer
 
-__all__ = ["write_outputs", "json_bytes", "Progress"]
+__all__ = ["write_outputs", "staging_folder", "json_bytes", "Progress"]
 
 #: A file's content: bytes, or a function that writes the file at the path it is given.
 Content = Union[bytes, Callable[[Path], None]]
@@ -22,6 +22,22 @@ Content = Union[bytes, Callable[[Path], None]]
 def json_bytes(doc, indent: int | None = 1) -> bytes:
     """A JSON document as UTF-8 bytes with a final newline."""
     return (json.dumps(doc, indent=indent) + "\n").encode()
+
+
+def staging_folder(out_dir, kind: str = "tmp") -> Path | None:
+    """A new temporary folder beside ``out_dir`` (``.NAME.KIND-*``) for files that move into it
+    later, or None on a process that does not write (:mod:`jaxacrobot.distributed`).
+
+    Raises:
+        ValueError: ``out_dir`` exists and is not a directory.
+    """
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out: {out} exists and is not a directory")
+    if not is_writer():
+        return None
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return Path(tempfile.mkdtemp(prefix=f".{out.name}.{kind}-", dir=out.parent))
 
 
 def write_outputs(out_dir, files: dict[str, Content]) -> None:
@@ -37,12 +53,9 @@ def write_outputs(out_dir, files: dict[str, Content]) -> None:
         ValueError: ``out_dir`` exists and is not a directory.
     """
     out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out: {out} exists and is not a directory")
-    if not is_writer():
+    tmp = staging_folder(out)
+    if tmp is None:
         return
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:
         for name, content in files.items():
             target = tmp / name
