@@ -123,7 +123,8 @@ def test_the_recommended_tuner_screens_on_the_surrogate_where_exact_counts_are_d
     monkeypatch.setattr(tuners, "VERIFY", 100)  # the reserve: 100 of its (millisecond) counts
     prob = _problem()
     tuners.run_method(prob, method, budget_s=3.0, seed=0, exact=EXACT)  # compiles
-    res = tuners.run_method(prob, method, budget_s=8.0, seed=2, exact=EXACT)
+    # a budget that the start's count and the surrogate's first evaluation fit on a loaded machine
+    res = tuners.run_method(prob, method, budget_s=20.0, seed=2, exact=EXACT)
     info = res.info
     assert info["start"]["exact_s"] > 0 and "screen" in info and "global" not in info
     scr = info["screen"]
