@@ -588,10 +588,10 @@ def _recommended(run: _Run, seed: int, gradient: bool) -> dict:
 
 
 def _screened(run: _Run, rng: np.random.Generator, t_exact: float, jac_future) -> dict:
-    """The recommended tuner where exact counts are dear: line searches from the start on the
-    surrogate (along its normalized ascent, or random directions without ``jac_future``, the
-    ablation), then exact counts of the surrogate's best designs, best first, with the time of
-    :data:`VERIFY` exact counts kept for them."""
+    """The recommended tuner where exact counts are dear, with the time of :data:`VERIFY` exact
+    counts kept: CMA-ES on the surrogate for half of the rest, line searches on the surrogate from
+    its best design (along the normalized ascent, or random directions without ``jac_future``:
+    the ablation), then exact counts of the surrogate's best designs, best first."""
     problem = run.problem
     d = len(run.lo)
     n = popsize(d)
