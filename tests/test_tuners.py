@@ -120,7 +120,7 @@ def test_the_recommended_tuner_screens_on_the_surrogate_where_exact_counts_are_d
     # the rule's thresholds moved so that the tiny problem's exact counts count as dear
     monkeypatch.setattr(tuners, "SCREEN_GENERATIONS", 10**6)
     monkeypatch.setattr(tuners, "SCREEN_COST", math.inf)
-    monkeypatch.setattr(tuners, "VERIFY", 100)  # the reserve: 100 of its (millisecond) counts
+    monkeypatch.setattr(tuners, "VERIFY", 20)  # the reserve: 20 of its (millisecond) counts
     prob = _problem()
     tuners.run_method(prob, method, budget_s=3.0, seed=0, exact=EXACT)  # compiles
     # a budget that the start's count and the surrogate's first evaluation fit on a loaded machine
