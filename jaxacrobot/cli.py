@@ -201,9 +201,9 @@ def _cmd_volume(args) -> int:
 
     spec = _load(VolumeSpec, args.config, overrides)
     samples_tmp = _samples_folder(args.out) if args.save_samples else None  # a bad --out: before anything starts
-    _prefetch_provenance()
-    figures.prefetch()
     try:
+        _prefetch_provenance()
+        figures.prefetch()
         doc = _with_bar(f"volume {spec.name or args.config}", "samples",
                         lambda progress, **kw: run_volume(spec, progress=progress, samples_dir=samples_tmp, **kw),
                         proof=f"proof {spec.name or args.config}" if spec.proof.kind == "layers" else None)
