@@ -76,14 +76,21 @@ class ProofOptions:
             ``"layers"``, also the larger set that :func:`jaxacrobot.roa.basin.prove_basin` proves
             by layers of decrease beyond it (minutes on Spong's loop).
         max_ratio: with ``"layers"``, the largest level tried over the certificate's (> 1).
+        lyapunov: the quadratic ``V`` the recorded set is proven for: ``"equation"``, the
+            early-retirement certificate's (the discrete Lyapunov equation's); ``"shaped"``, one
+            shaped by gradient to cover more of the ``[volume]`` box
+            (:func:`jaxacrobot.roa.shape.shape_lyapunov`; volume configs only), proven alike.
     """
 
     kind: str = "band"
     max_ratio: float = 400.0
+    lyapunov: str = "equation"
 
     def __post_init__(self):
         if self.kind not in ("band", "layers"):
             raise FieldError("ProofOptions", "kind", f"expected \"band\" or \"layers\", got {self.kind!r}")
+        if self.lyapunov not in ("equation", "shaped"):
+            raise FieldError("ProofOptions", "lyapunov", f"expected \"equation\" or \"shaped\", got {self.lyapunov!r}")
         r = self.max_ratio
         if isinstance(r, bool) or not isinstance(r, (int, float)) or not (math.isfinite(r) and r > 1):
             raise FieldError("ProofOptions", "max_ratio", f"expected a number > 1, got {r!r}")
@@ -141,6 +148,10 @@ class RoaSpec:
             whole_steps(self.criteria.horizon_s, self.sim.dt, "sim.dt")
         except ValueError as err:
             raise FieldError("", "sim.dt", str(err).split(": ", 1)[1]) from None
+        if self.proof.lyapunov == "shaped" and not self._box:
+            raise FieldError("", "proof.lyapunov", "\"shaped\" shapes V for a [volume] box: volume configs only")
+
+    _box = False  # a [volume] box to shape V for (VolumeSpec)
 
     @property
     def q1(self) -> float | None:
@@ -220,11 +231,12 @@ def map_section(cert, x_eq, velocities) -> dict:
     return {"center_rad": center.tolist(), "S": S.tolist(), "level": level}
 
 
-def proven_layers(spec: RoaSpec, s: Setup, ref: Reference, max_ratio: float, progress=None):
-    """The loop's :func:`~jaxacrobot.roa.basin.prove_basin` beyond ``ref``'s certificate (kept by
-    :mod:`jaxacrobot.drivers.memo` like the certificate), or the certificate when the loop has too
-    many states for the layers. ``progress(done, total)`` over the layers."""
-    cert, crit, dt = ref.certificate, spec.criteria, spec.sim.dt
+def proven_layers(spec: RoaSpec, s: Setup, ref: Reference, max_ratio: float, progress=None, certificate=None):
+    """The loop's :func:`~jaxacrobot.roa.basin.prove_basin` beyond ``ref``'s certificate (or
+    ``certificate``, e.g. a shaped V's; kept by :mod:`jaxacrobot.drivers.memo` like the
+    certificate), or the certificate when the loop has too many states for the layers.
+    ``progress(done, total)`` over the layers."""
+    cert, crit, dt = ref.certificate if certificate is None else certificate, spec.criteria, spec.sim.dt
     q1 = ref.q1_star
 
     def compute():

@@ -19,7 +19,10 @@ set point, plant, criteria, sim; its ``[grid]`` is not used) plus a ``[volume]``
 
 The ROA config's ``[proof]`` table (:class:`~jaxacrobot.drivers.roa.ProofOptions`) chooses the
 proven set recorded as ``certified``: ``kind = "layers"``, the set proven by layers of decrease
-beyond the certificate's; ``"band"`` (the default), the certificate's. :func:`run_volume` returns
+beyond the certificate's; ``"band"`` (the default), the certificate's; ``lyapunov = "shaped"``,
+either for a quadratic ``V`` shaped by gradient to cover more of the box
+(:func:`shaped_certificate`; the equation's ``V`` when the shaped one's certificate is not
+proven, as ``certified.shaping`` says). :func:`run_volume` returns
 ``volume.json``'s document (:mod:`jaxacrobot.roa.volume` for the estimator and its interval).
 """
 
@@ -28,14 +31,21 @@ from __future__ import annotations
 import dataclasses
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+from scipy.stats import qmc
 
 from jaxacrobot.control.controllers import to_dict
 from jaxacrobot.drivers import memo
 from jaxacrobot.drivers.roa import (RoaSpec, design_document, layers_document, model_document, proven_layers,
                                     reference, setup)
+from jaxacrobot.roa.certificate import certify
+from jaxacrobot.roa.shape import shape_lyapunov
 from jaxacrobot.roa.sweep import sweep
-from jaxacrobot.roa.volume import SampleStore, VolumeBox, box_bounds, certified_set, velocity_slices, volume
+from jaxacrobot.roa.volume import (SampleSet, SampleStore, VolumeBox, box_bounds, certified_set, velocity_slices,
+                                   volume)
+from jaxacrobot.sim.integrate import whole_steps
 from jaxacrobot.spec import FieldError, dump
 
 __all__ = ["VolumeOptions", "VolumeSpec", "run_volume", "check_box_states"]
@@ -91,6 +101,7 @@ class VolumeSpec(RoaSpec):
     """A volume experiment: an ROA experiment (its ``[grid]`` unused) and the ``[volume]`` table."""
 
     volume: VolumeOptions = VolumeOptions()
+    _box = True
 
     def __post_init__(self):
         super().__post_init__()
@@ -105,6 +116,49 @@ def check_box_states(box: VolumeBox, state_names) -> None:
     except ValueError as err:
         field, _, message = str(err).partition(": ")
         raise FieldError("", f"volume.{field}", message) from None
+
+
+#: box points the shaped V is trained on (scrambled Sobol', the config's seed)
+SHAPE_SAMPLES = 1 << 15
+
+
+def shaped_certificate(spec: VolumeSpec, s, ref):
+    """``(ShapedLyapunov or None, Certificate or None)``: ``V`` shaped for the ``[volume]`` box from
+    ``ref``'s certificate (:func:`jaxacrobot.roa.shape.shape_lyapunov`, on :data:`SHAPE_SAMPLES`
+    points of the box) and its own proven certificate (:func:`jaxacrobot.roa.certify` with
+    ``P=``); both kept by :mod:`jaxacrobot.drivers.memo`."""
+    cert, crit, dt = ref.certificate, spec.criteria, spec.sim.dt
+    idx, lo, hi = box_bounds(spec.volume.box, s.plant.state_names)
+    pts = qmc.Sobol(len(idx), seed=spec.volume.seed).random(SHAPE_SAMPLES) * (hi - lo) + lo
+    x0 = SampleSet(pts, idx).initial_states(s.x_eq)
+    z0 = np.asarray(jax.vmap(s.controller.initial_state)(jnp.asarray(x0))).reshape(len(x0), -1)
+    offsets = np.concatenate([x0, z0], axis=1) - np.asarray(cert.xi_eq)[None]
+
+    def compute():
+        shaped = shape_lyapunov(s.plant, s.controller, cert, offsets, dt=dt, limit_deg=crit.limit_deg,
+                                tolerance_deg=crit.tolerance_deg, horizon_steps=whole_steps(crit.horizon_s, dt),
+                                seed=spec.volume.seed)
+        if shaped is None:
+            return None, None
+        own = certify(s.plant, s.controller, s.x_eq, dt=dt, tolerance_deg=crit.tolerance_deg,
+                      xi_eq=np.asarray(cert.xi_eq) if ref.use_rest else None, P=shaped.P)
+        return shaped, own
+
+    return memo.cached("shaped", (s.plant, s.controller, cert.P, cert.xi_eq, cert.proven_level, dt,
+                                  crit.tolerance_deg, crit.limit_deg, offsets, spec.volume.seed), compute)
+
+
+def shaping_document(shaped, cert) -> dict:
+    """``volume.json``'s ``certified.shaping``: what the shaping reached on its sample and whether
+    the shaped ``V``'s certificate was proven (else the equation's ``V`` is recorded)."""
+    if shaped is None:
+        return {"proven": False, "why": "the certificate's own shell does not decrease by share * mu (sampled)"}
+    return {"proven": cert is not None, "box_share": shaped.fraction, "start_box_share": shaped.start_fraction,
+            "kappa": shaped.kappa, "worst_decrease": shaped.worst_decrease, "iterations": shaped.iterations,
+            "chosen": shaped.chosen, "samples": SHAPE_SAMPLES, "P": np.asarray(shaped.P).tolist(),
+            **({} if cert is None else {"inner_level": float(cert.proven_level), "mu": float(cert.proof.mu)}),
+            "what": "box shares of {V <= 1} on the training sample (the shaped V, and the equation's V at its "
+                    "last sampled decreasing level); only the proofs decide what is certified"}
 
 
 def run_volume(spec: VolumeSpec, *, progress=None, samples_dir=None, proof_progress=None) -> dict:
@@ -139,16 +193,23 @@ def run_volume(spec: VolumeSpec, *, progress=None, samples_dir=None, proof_progr
         slices = {"velocities_rad_s": list(v), "q1_offsets_deg": d1.tolist(), "q2_offsets_deg": d2.tolist(),
                   "converged": conv.astype(int).tolist(), "counts": conv.sum(axis=(2, 3)).tolist(),
                   "sweep_s": round(out.elapsed_s, 4)}
-    proven, layers = ref.certificate, None
-    if spec.proof.kind == "layers" and ref.certificate is not None:
-        proven = proven_layers(spec, s, ref, spec.proof.max_ratio, proof_progress)
-        layers = None if proven is ref.certificate else proven  # the certificate: too many states for layers
+    base, shaping = ref.certificate, None
+    if spec.proof.lyapunov == "shaped" and base is not None:
+        shaped, cert = shaped_certificate(spec, s, ref)
+        shaping = shaping_document(shaped, cert)
+        base = base if cert is None else cert
+    proven, layers = base, None
+    if spec.proof.kind == "layers" and base is not None:
+        proven = proven_layers(spec, s, ref, spec.proof.max_ratio, proof_progress, certificate=base)
+        layers = None if proven is base else proven  # the certificate: too many states for layers
     cs = certified_set(proven, s.x_eq, opts.box, s.plant.state_names, seed=opts.seed)
     certified = None if cs is None else {
         "fraction": cs.fraction, "exact": cs.exact, "ci95": list(cs.ci95), "level": cs.level,
         "proven_level": float(proven.proven_level), "center": cs.center.tolist(), "S": cs.S.tolist(),
         "states": [s.plant.state_names[i] for i in cs.index],
         "proof": "band" if layers is None else "layers",
+        "lyapunov": "shaped" if shaping is not None and shaping["proven"] else "equation",
+        "shaping": shaping,
         "layers": None if layers is None else layers_document(layers),
         "what": ("the certificate's proven invariant set inside the tolerance band (docs/certificate.md)"
                  if layers is None else "the sublevel set proven by layers of decrease beyond the certificate's "

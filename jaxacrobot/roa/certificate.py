@@ -215,6 +215,7 @@ def certify(
     q1_star: float | None = None,
     decay: float = 0.5,
     max_proofs: int = 8,
+    P=None,
 ) -> Certificate | None:
     """Find a proven invariant sublevel set of the closed loop's quadratic Lyapunov function.
 
@@ -236,6 +237,9 @@ def certify(
         decay: the fraction of the slowest mode's decay rate built into ``P``
             (:func:`lyapunov_matrix`), in (0, 1).
         max_proofs: most levels tried.
+        P: (n, n) a symmetric positive definite matrix to certify instead of the Lyapunov
+            equation's (e.g. :func:`jaxacrobot.roa.shape.shape_lyapunov`'s); ``decay`` is
+            then unused. Its level is searched and proven alike.
 
     Returns:
         The certificate, or None when the equilibrium is not exponentially stable for
@@ -262,6 +266,13 @@ def certify(
         return None  # the proof covers float64 sweeps (the float32 sweep retires nothing early)
     x_eq = np.asarray(x_eq, dtype=float)
     n_plant = plant.n_states
+    if P is not None:
+        P = np.asarray(P, dtype=np.float64)
+        m = n_plant + controller.state_size
+        if P.shape != (m, m) or not np.all(np.isfinite(P)) or not np.array_equal(P, P.T):
+            raise ValueError(f"P: expected a finite symmetric ({m}, {m}) matrix, got shape {P.shape}")
+        if not np.linalg.eigvalsh(P).min() > 0:
+            raise ValueError("P: must be positive definite")
     if x_eq.shape != (n_plant,):
         raise ValueError(f"x_eq: expected shape ({n_plant},), got {x_eq.shape}")
     if xi_eq is None:
@@ -288,10 +299,11 @@ def certify(
     residual = at_eq.c - xi_eq
     if not (np.all(np.isfinite(A_d)) and np.all(np.abs(residual) < 1e-8 * (dt + np.max(np.abs(A_d - np.eye(n)))))):
         return None  # not an equilibrium of the closed loop
-    lyap = lyapunov_matrix(A_d, dt, decay)
-    if lyap is None:
-        return None
-    P = lyap[0]
+    if P is None:
+        lyap = lyapunov_matrix(A_d, dt, decay)
+        if lyap is None:
+            return None
+        P = lyap[0]
     frame = proof.ellipsoid_frame(P)
     if frame is None:
         return None
