@@ -184,10 +184,14 @@ class Budget:
         end = self.seconds if until is None else min(self.seconds, until)
         return bool(_agree(float(time.perf_counter() - self.t0 + seconds <= end)))
 
+    def last(self, kind) -> float:
+        """The last evaluation of ``kind``'s time less its compilation (s; 0 before the first)."""
+        return self._last.get(kind, 0.0)
+
     def allows(self, kind) -> bool:
         """Whether an evaluation of ``kind`` fits: the elapsed time plus the last one of that kind,
         less its compilation (the first of a kind may start at any time before the end)."""
-        return self.fits(self._last.get(kind, 0.0))
+        return self.fits(self.last(kind))
 
     def spent(self, kind, t_start: float) -> None:
         """Record an evaluation of ``kind`` that started at ``t_start`` (``time.perf_counter``)."""
@@ -312,7 +316,7 @@ class _Run:
         fn = _surrogate_score_fn(self.problem)
         out = []
         for th in np.atleast_2d(np.asarray(thetas, dtype=float)):
-            if not self.budget.fits(self.budget._last.get("surrogate", 0.0), until):
+            if not self.budget.fits(self.budget.last("surrogate"), until):
                 return None
             t0 = time.perf_counter()
             score = float(surrogate_scores(self.problem, *fn(th))[()])
@@ -512,7 +516,7 @@ def _recommended(run: _Run, seed: int, gradient: bool) -> dict:
         # the start's exact count: the baseline, and what an exact count costs here
         th0 = np.asarray(problem.parametrization.init(), dtype=np.float64)
         if run.count(th0[None]) is not None:
-            t_exact = run.budget._last[("exact", 1)]
+            t_exact = run.budget.last(("exact", 1))
             info["start"] = {"score": run.best_score, "exact_s": round(t_exact, 3)}
             if GLOBAL_FRACTION * run.budget.seconds < SCREEN_GENERATIONS * pop * t_exact:
                 # too few exact generations fit the global phase: screen on the surrogate
@@ -520,7 +524,7 @@ def _recommended(run: _Run, seed: int, gradient: bool) -> dict:
                 if gradient:
                     compile_jacobian()
                 if run.screen(th0[None], run.budget.seconds) is not None:
-                    t_sur = run.budget._last["surrogate"]
+                    t_sur = run.budget.last("surrogate")
                     info["start"]["surrogate_s"] = round(t_sur, 3)
                     if t_sur <= SCREEN_COST * t_exact:
                         return {**info, **_screened(run, rng, t_exact, compiling[0] if gradient else None)}
@@ -574,17 +578,21 @@ def _recommended(run: _Run, seed: int, gradient: bool) -> dict:
         iterations += 1
         at = 0
         for j, n in enumerate(sizes):
-            block = scores[at:at + n]
-            b = int(np.argmax(block))
-            if block[b] > starts[j][1]:
-                starts[j] = (cands[at + b], float(block[b]))
-                scale[j] = min(8.0, scale[j] * 2.0) if b == n - 1 else scale[j]
-                moves += 1
-            else:
-                scale[j] = max(1.0 / 16.0, scale[j] / 2.0)
+            starts[j], scale[j], moved = _line_outcome(starts[j], scale[j], cands[at:at + n], scores[at:at + n])
+            moves += moved
             at += n
     return {**info, "refine": {"iterations": iterations, "moves": moves, "starts": len(starts),
                                "gradient": gradient}}
+
+
+def _line_outcome(start: tuple, scale: float, cands: np.ndarray, scores: np.ndarray) -> tuple:
+    """A line search's outcome, ``(start, scale, moved)``: its best candidate, where it beats the
+    start ``(theta, score)`` (the step scale doubles, to at most 8, when the longest step won), else
+    the start with half the scale (at least 1/16)."""
+    b = int(np.argmax(scores))
+    if scores[b] > start[1]:
+        return (cands[b], float(scores[b])), (min(8.0, scale * 2.0) if b == len(scores) - 1 else scale), True
+    return start, max(1.0 / 16.0, scale / 2.0), False
 
 
 def _screened(run: _Run, rng: np.random.Generator, t_exact: float, jac_future) -> dict:
@@ -609,9 +617,9 @@ def _screened(run: _Run, rng: np.random.Generator, t_exact: float, jac_future) -
     while run.budget.fits(0.0, until):
         frac = min(1.0, (run.budget.elapsed() - t_phase) / max(1e-9, until - t_phase))
         T = _TEMPERATURE[0] * (_TEMPERATURE[1] / _TEMPERATURE[0]) ** frac
-        line_s = n * run.budget._last.get("surrogate", 0.0)  # the line search after the direction
+        line_s = n * run.budget.last("surrogate")  # the line search after the direction
         if jac is not None:
-            if not run.budget.fits(run.budget._last.get("gradient", 0.0) + line_s, until):
+            if not run.budget.fits(run.budget.last("gradient") + line_s, until):
                 break
             t0 = time.perf_counter()
             mj = evaluate_jacobian(problem, start[0], jac)
@@ -627,13 +635,8 @@ def _screened(run: _Run, rng: np.random.Generator, t_exact: float, jac_future) -
         if scores is None:
             break
         iterations += 1
-        b = int(np.argmax(scores))
-        if scores[b] > start[1]:
-            start = (cands[b], float(scores[b]))
-            scale = min(8.0, scale * 2.0) if b == n - 1 else scale
-            moves += 1
-        else:
-            scale = max(1.0 / 16.0, scale / 2.0)
+        start, scale, moved = _line_outcome(start, scale, cands, scores)
+        moves += moved
     # the surrogate's best designs, counted exactly one at a time while the budget allows
     ranked = sorted(((sc, k) for k, sc in run.screened.items() if sc >= 0 and k not in run.seen), reverse=True)
     verified = 0
