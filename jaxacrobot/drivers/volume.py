@@ -157,8 +157,8 @@ def shaping_document(shaped, cert) -> dict:
             "kappa": shaped.kappa, "worst_decrease": shaped.worst_decrease, "iterations": shaped.iterations,
             "chosen": shaped.chosen, "samples": SHAPE_SAMPLES, "P": np.asarray(shaped.P).tolist(),
             **({} if cert is None else {"inner_level": float(cert.proven_level), "mu": float(cert.proof.mu)}),
-            "what": "box shares of {V <= 1} on the training sample (the shaped V, and the equation's V at its "
-                    "last sampled decreasing level); only the proofs decide what is certified"}
+            "what": "box shares of {V <= 1} on the training sample (the shaped V, and the equation's V at the "
+                    "last level of its ladder that passed the validation); only the proofs decide what is certified"}
 
 
 def run_volume(spec: VolumeSpec, *, progress=None, samples_dir=None, proof_progress=None) -> dict:
