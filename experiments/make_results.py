@@ -105,7 +105,45 @@ def main(argv=None) -> int:
 
         changed = results_tables.write_all(ROOT)
         print("tables rewritten:", ", ".join(changed) if changed else "none changed")
+    if not args.only and not args.config:
+        record_machine()
     return 0
+
+
+def _machine() -> str:
+    """This machine's CPU in words (model, cores, whether it has AVX-512)."""
+    import platform
+
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return f"{platform.machine()}, {os.cpu_count()} cores"
+    model = next((ln.split(":", 1)[1].strip() for ln in info.splitlines() if ln.startswith("model name")),
+                 platform.machine())
+    return f"{model}, {os.cpu_count()} cores{', AVX-512' if ' avx512f' in info else ''}"
+
+
+def record_machine() -> None:
+    """Rewrite ``experiments/results/fingerprints/machines.json`` to this machine alone: every result
+    was just made here, so the fingerprints other machine types had for older code no longer apply
+    (docs/results.md, "Machine types")."""
+    import datetime
+    import json
+
+    # as tests/test_results.py computes it: the CLI's configuration, no cache, no inherited XLA or BLAS settings
+    drop = {"JAXACROBOT_CACHE_DIR", "XLA_FLAGS", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"}
+    out = subprocess.run([sys.executable, "-m", "jaxacrobot", "fingerprint", "--no-cache"], cwd=ROOT, check=True,
+                         capture_output=True, text=True, env={k: v for k, v in os.environ.items() if k not in drop})
+    dyn, _, hinf = out.stdout.strip().splitlines()[-1].partition(".")
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    path = RESULTS / "fingerprints" / "machines.json"
+    doc = json.loads(path.read_text()) if path.is_file() else {"what": ""}
+    doc["machines"] = [{"fingerprint": dyn, "hinf_fingerprint": hinf,
+                        "machine": f"{_machine()} ({datetime.date.today().isoformat()})",
+                        "verified_at": commit or None}]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(doc, indent=1) + "\n")
+    print(f"fingerprint {dyn}.{hinf} recorded for this machine in {path.relative_to(ROOT)}")
 
 
 if __name__ == "__main__":
