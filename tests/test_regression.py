@@ -32,11 +32,12 @@ CONFIGS = Path(__file__).parents[1] / "experiments" / "configs"
 
 @pytest.mark.parametrize("name", ["robot_q45_lqr4_ideal", "robot_q30_lqr5_lag", "robot_q45_lqr4_pneumatic"])
 def test_roa_map_bit_identical_to_0_1(name):
-    ref = REF["roa"][name]
+    # 0.1's map, or the same code's map on another machine type that was verified (another CPU
+    # rounds differently, and a run on the basin's edge can end apart: docs/results.md)
+    refs = [REF["roa"][name]] + [rows[name] for rows in REF["roa_machine_types"].values() if name in rows]
     doc = run_roa(load_toml(RoaSpec, CONFIGS / f"{name}.toml"))
-    assert doc["count"] == ref["count"]
-    assert sha(doc["converged"]) == ref["converged_sha"]
-    assert sha(doc["diverged"]) == ref["diverged_sha"]
+    got = (doc["count"], sha(doc["converged"]), sha(doc["diverged"]))
+    assert got in [(r["count"], r["converged_sha"], r["diverged_sha"]) for r in refs]
 
 
 def test_reference_table_covers_every_roa_config():
