@@ -47,6 +47,21 @@ def central_differences(f, theta, T, lam, h):
 REGRESSION = json.loads((Path(__file__).parent / "data" / "regression.json").read_text())
 
 
+def spong_certified(dt: float):
+    """``(plant, controller, x_eq, certificate)``: Spong's Acrobot under Spong's LQR
+    (fig2_spong_lqr) and its early-retirement certificate at step ``dt`` (5° band, no screen)."""
+    import jax.numpy as jnp
+
+    from jaxacrobot import model
+    from jaxacrobot.control import StateFeedback
+    from jaxacrobot.roa import certify
+
+    plant = model.TorquePlant(model.spong())
+    x_eq, u_eq = plant.set_point()
+    c = StateFeedback(jnp.array([-242.52, -96.33, -104.59, -49.05]), x_eq, u_eq)
+    return plant, c, np.asarray(x_eq), certify(plant, c, x_eq, dt=dt, tolerance_deg=5.0, directions=0)
+
+
 def sha(bits) -> str:
     """A 16-hex-digit digest of a boolean map (row-major bits)."""
     return hashlib.sha256(np.packbits(np.asarray(bits, bool).ravel()).tobytes()).hexdigest()[:16]

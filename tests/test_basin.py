@@ -20,23 +20,20 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxacrobot import model
-from jaxacrobot.control import StateFeedback
-from jaxacrobot.roa import Criteria, basin, certify, proof, sweep
+from jaxacrobot.roa import Criteria, basin, proof, sweep
 from jaxacrobot.roa import interval as iv
 from jaxacrobot.roa.interval import Iv
 from jaxacrobot.roa.sweep import step_batch
+
+from helpers import spong_certified
 
 DT = 5e-4
 
 
 @pytest.fixture(scope="module")
 def spong():
-    plant = model.TorquePlant(model.spong())
-    x_eq, u_eq = plant.set_point()
-    c = StateFeedback(jnp.array([-242.52, -96.33, -104.59, -49.05]), x_eq, u_eq)  # fig2_spong_lqr
-    cert = certify(plant, c, x_eq, dt=DT, tolerance_deg=5.0, directions=0)
-    return plant, c, np.asarray(x_eq), cert, proof.ellipsoid_frame(cert.P)
+    plant, c, x_eq, cert = spong_certified(DT)
+    return plant, c, x_eq, cert, proof.ellipsoid_frame(cert.P)
 
 
 @jax.jit

@@ -12,15 +12,14 @@
 
 import math
 
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy.stats import qmc
 
-from jaxacrobot import model
-from jaxacrobot.control import StateFeedback
 from jaxacrobot.roa import Criteria, certify, sweep
 from jaxacrobot.roa.shape import shape_lyapunov
+
+from helpers import spong_certified
 
 DT = 5e-4
 BOX = np.array([math.radians(30.0), math.radians(60.0), 2.0, 2.0])  # volume_spong.toml's half-widths
@@ -28,11 +27,7 @@ BOX = np.array([math.radians(30.0), math.radians(60.0), 2.0, 2.0])  # volume_spo
 
 @pytest.fixture(scope="module")
 def spong():
-    plant = model.TorquePlant(model.spong())
-    x_eq, u_eq = plant.set_point()
-    c = StateFeedback(jnp.array([-242.52, -96.33, -104.59, -49.05]), x_eq, u_eq)  # fig2_spong_lqr
-    cert = certify(plant, c, x_eq, dt=DT, tolerance_deg=5.0, directions=0)
-    return plant, c, np.asarray(x_eq), cert
+    return spong_certified(DT)
 
 
 def test_certify_with_the_equations_own_P_is_the_default(spong):

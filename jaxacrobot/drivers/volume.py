@@ -152,7 +152,8 @@ def shaping_document(shaped, cert) -> dict:
     """``volume.json``'s ``certified.shaping``: what the shaping reached on its sample and whether
     the shaped ``V``'s certificate was proven (else the equation's ``V`` is recorded)."""
     if shaped is None:
-        return {"proven": False, "why": "the certificate's own shell does not decrease by share * mu (sampled)"}
+        return {"proven": False, "why": "the certificate's own level fails the shaping's validation (its sampled "
+                                        "shell does not decrease by share * mu, or the layers' step bound does not fit)"}
     return {"proven": cert is not None, "box_share": shaped.fraction, "start_box_share": shaped.start_fraction,
             "kappa": shaped.kappa, "worst_decrease": shaped.worst_decrease, "iterations": shaped.iterations,
             "chosen": shaped.chosen, "samples": SHAPE_SAMPLES, "P": np.asarray(shaped.P).tolist(),

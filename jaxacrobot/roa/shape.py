@@ -56,7 +56,7 @@ class ShapedLyapunov(NamedTuple):
     Attributes:
         P: (n, n) the shaped matrix, scaled so that the shaped set is ``{V <= 1}``.
         fraction: the share of the box sample inside ``{V <= 1}`` (hard indicator).
-        start_P: (n, n) the start matrix scaled to its last decreasing ladder level.
+        start_P: (n, n) the start matrix scaled to the last level of its ladder that holds.
         start_fraction: the same share for ``start_P``.
         kappa: the relative decrease per step the samples had to show.
         worst_decrease: max over the validation sample of ``V(S(d)) / V(d) - 1`` (<= -kappa).
@@ -138,8 +138,9 @@ def shape_lyapunov(plant, controller, certificate, offsets, *, dt: float, limit_
         seed: seed of the shell samples.
 
     Returns:
-        The :class:`ShapedLyapunov`, or None when the certificate's own proven level's shell
-        (sampled) does not decrease by ``kappa`` (no start).
+        The :class:`ShapedLyapunov`, or None when the certificate's own proven level does not
+        hold (its shell sample does not decrease by ``kappa``, or its step bound does not fit:
+        no start).
 
     Raises:
         ValueError: an argument out of range (named in the message), or a certificate without
