@@ -328,8 +328,15 @@ def _cmd_tune(args) -> int:
             fmt = lambda e: f"{e['fraction']:.4f} [{e['ci95'][0]:.4f}, {e['ci95'][1]:.4f}]"
             found = (f"volume {fmt(vol['reported'])} (start {fmt(vol['start'])})" if "reported" in vol
                      else "no design found")
+        paid = f"{m['simulations']} simulations"
+        if "certified" in doc:
+            cert = doc["certified"]
+            share = lambda e: "infeasible" if e["fraction"] is None else f"{e['fraction']:.4g}"
+            found = (f"certified share {share(cert['reported'])} (start {share(cert['start'])})" if "reported" in cert
+                     else "no design found")
+            paid = f"{m['certificates']} certificates"
         _say(f"tune {args.config}: {m['name']} (seed {m['seed']}, {m['wall_s']:.1f} s of {m['budget_s']:g} s, "
-             f"{m['simulations']} simulations): {found} -> {args.out}")
+             f"{paid}): {found} -> {args.out}")
         return 0
     _prefetch_provenance()
     with _usage_errors(ValueError):

@@ -8,7 +8,9 @@ against its budget and are reported as ``compile_s``). Stochastic methods run on
 the gradient loop is deterministic and runs once. Each run reports its number of closed-loop
 simulations of the training grid, and the design it chose without looking at the recount;
 that design is then recounted exactly (paper criteria, default step, the problem's
-constraint) on every verification grid of the config (10 and 5 degrees), outside the budget.
+constraint) on every verification grid of the config (10 and 5 degrees), outside the budget;
+for a ``goal.kind = "certified"`` problem its proven share of the box is recorded instead
+(``certified_share``, and the proofs each run paid for, ``certificates``).
 
 Output: one JSON line (also recorded as ``experiments/results/benchmarks/tuners_<problem>.json``)
 and ``experiments/results/tuners/summary.json``::
@@ -86,9 +88,14 @@ def table(doc: dict) -> str:
     for name, prob in doc["problems"].items():
         grids = sorted({k[len("count_"):] for m in prob["methods"].values() for k in m if k.startswith("count_")},
                        key=lambda g: -float(g.removesuffix("deg")))
+        # a certified goal's score: the box's share in the proven set, and what it paid (proofs)
+        share = any("certified_share" in m for m in prob["methods"].values())
+        cols = [f"count_{g}" for g in grids] + (["certified_share"] if share else [])
+        paid = "certificates" if share else "simulations"
         lines += [f"**{name}** ({prob['dims']} variables)", "",
-                  "| method | seeds | " + " | ".join(grids) + " | simulations | wall (s) |",
-                  "| --- | --- |" + " --- |" * (len(grids) + 2)]
+                  "| method | seeds | " + " | ".join(grids + (["certified share"] if share else []))
+                  + f" | {paid} | wall (s) |",
+                  "| --- | --- |" + " --- |" * (len(cols) + 2)]
         for method, m in prob["methods"].items():
             def cell(values):
                 vals = [v for v in values if v is not None]
@@ -96,8 +103,8 @@ def table(doc: dict) -> str:
                     return "none"
                 return f"{statistics.median(vals):g} [{min(vals):g}, {max(vals):g}]"
             label = f"**{method}**" if method == prob.get("recommended") else method
-            lines.append(f"| {label} | {len(m['seeds'])} | " + " | ".join(cell(m[f"count_{g}"]) for g in grids)
-                         + f" | {cell(m['simulations'])} | {cell(m['wall_s'])} |")
+            lines.append(f"| {label} | {len(m['seeds'])} | " + " | ".join(cell(m[c]) for c in cols)
+                         + f" | {cell(m[paid])} | {cell(m['wall_s'])} |")
         lines.append("")
     return "\n".join(lines)
 
@@ -135,7 +142,7 @@ def main() -> None:
 
     spec = load_toml(TuneSpec, config, tuple(args.set))
     name = spec.name or config.stem
-    grids = [f"{s:g}deg" for s in spec.verify.grids_deg]
+    grids = [] if spec.goal.kind == "certified" else [f"{s:g}deg" for s in spec.verify.grids_deg]
     entries = {}
     for method in methods:
         e = {"seeds": [], **{f"count_{g}": [] for g in grids}, "wall_s": [], "compile_s": [], "simulations": [],
@@ -155,8 +162,14 @@ def main() -> None:
             e["values"].append(doc["values"])
             e["feasible"].append(doc["feasible"])  # under the problem's constraint, recomputed with the recount
             e["gain_norm"].append(doc["gain_norm"])
-            print(f"{name} {method} seed {seed}: {doc['count']} ({m['wall_s']:.1f} s, {m['simulations']} "
-                  "simulations)", file=sys.stderr, flush=True)
+            if "certified" in doc:  # goal.kind = "certified": the reported design's proven share of the box
+                rep = doc["certified"].get("reported")
+                e.setdefault("certified_share", []).append(None if rep is None else rep["fraction"])
+                e.setdefault("certificates", []).append(m["certificates"])
+                e["start_certified_share"] = doc["certified"]["start"]["fraction"]
+            found = doc["count"] if "certified" not in doc else e["certified_share"][-1]
+            print(f"{name} {method} seed {seed}: {found} ({m['wall_s']:.1f} s, "
+                  f"{m['simulations']} simulations)", file=sys.stderr, flush=True)
         entries[method] = e
     entry = {"dims": len(spec.parametrization().variables), "recommended": "recommended", "config": str(config.relative_to(ROOT))
              if config.is_relative_to(ROOT) else str(config), "overrides": list(args.set), "methods": entries}

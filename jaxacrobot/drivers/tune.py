@@ -33,9 +33,10 @@ and it is removed when the run completes. Config schema (docs/tune.md)::
     q2_margin_deg = 0.0          # the working range covers the grids' q2 span + this
     [goal]
     kind = "count"               # or "minimize" with variable = "model.r", coverage, bisect_steps;
-                                 # or "volume": the full-state basin of the [volume] box
-    [volume]                     # goal "volume" only: the box (as in volume configs), the fixed
-    training_samples = 1024      # training sample (its first points of one scrambled Sobol'
+                                 # or "volume": the full-state basin of the [volume] box;
+                                 # or "certified": the box's share in the proven invariant set
+    [volume]                     # goals "volume" and "certified" only: the box (as in volume configs),
+    training_samples = 1024      # the fixed training sample (its first points of one scrambled Sobol'
     samples = 16384              # sequence, seed) and the recount's estimate (samples, replicates,
     q1dot_rad_s = [-2.0, 2.0]    # seed + 1: fresh points); tune --method only
     [surrogate]                  # dt, horizon_s, chunk, level_deg, velocity_weight_s, speed_limit, score
@@ -91,6 +92,7 @@ from jaxacrobot.roa.certificate import certify
 from jaxacrobot.roa.grid import GridSpec, offsets_deg
 from jaxacrobot.roa.sweep import Criteria, SimOptions
 from jaxacrobot.roa.volume import sample_box, volume
+from jaxacrobot.tune.certified import certified_scores, surrogate_fn
 from jaxacrobot.spec import ConfigError, FieldError, dump, get_path, load_toml, replace_paths, to_toml
 from jaxacrobot.tune.objective import Constraint, Goal, HinfSynthesisOptions, Problem, realize
 from jaxacrobot.tune.optimize import OptimizerSpec, optimize, temperature_at, theta_of_row
@@ -235,9 +237,10 @@ class TuneSpec:
 
     def __post_init__(self):
         robot = self.model.actuator is not None
-        if (self.goal.kind == "volume") != (self.volume is not None):
-            raise FieldError("", "volume" if self.goal.kind == "volume" else "goal.kind",
-                             "goal.kind = \"volume\" and a [volume] table go together")
+        boxed = self.goal.kind in ("volume", "certified")
+        if boxed != (self.volume is not None):
+            raise FieldError("", "volume" if boxed else "goal.kind",
+                             f"goal.kind = \"{self.goal.kind if boxed else 'volume'}\" and a [volume] table go together")
         if self.volume is not None:
             check_box_states(self.volume.box, make_plant(self.model, self.plant.fidelity).state_names)
         if robot and self.setpoint.q1_deg is None:
@@ -374,7 +377,7 @@ def build_problem(spec: TuneSpec, synthesis: HinfSynthesisOptions | None = None)
     return Problem(spec.parametrization(), spec.constraint, spec.goal, x0s, sur, q1=spec.q1,
                    fidelity=spec.plant.fidelity, synthesis=synthesis or spec.synthesis,
                    penalty=spec.optimizer.penalty, devices=spec.sim.devices, validation=spec.validation,
-                   q2_span=q2_span)
+                   q2_span=q2_span, box=spec.volume.box if spec.goal.kind == "certified" else None)
 
 
 # --------------------------------------------------------------------------- designs
@@ -611,9 +614,9 @@ def run_tune(spec: TuneSpec, out_dir, *, resume: bool = True, progress: bool | N
             checkpoint (returns None); for tests and time-boxed sessions.
         provenance: the result's ``"provenance"`` entry (:func:`jaxacrobot.drivers.provenance.record`).
     """
-    if spec.goal.kind == "volume":
+    if spec.goal.kind in ("volume", "certified"):
         raise ConfigError("goal.kind: the full tuning run (gradient loop, random search, baselines, maps) counts "
-                          "grids; tune a volume with --method NAME --budget-s S")
+                          f"grids; tune a {spec.goal.kind} goal with --method NAME --budget-s S")
     if spec.goal.set_points_deg is not None:
         raise ConfigError("goal.set_points_deg: the full tuning run (gradient loop, random search, baselines, maps) "
                           "counts one set point; run a problem of several with --method NAME --budget-s S")
@@ -917,8 +920,12 @@ def run_method_tune(spec: TuneSpec, method: str, budget_s: float, seed: int) -> 
                       for st in spec.verify.grids_deg}
             entry["feasible"] = entry["feasible"] and all(r["feasible"] for r in by_set_point)
         entry["count"] = counts
-    volumes = None
-    if spec.volume is not None:  # the start's and the reported design's volume, from fresh samples
+    volumes = certified = None
+    if spec.goal.kind == "certified":  # the start's and the reported design's proven sets
+        certified = {"start": _certified_entry(spec, problem, problem.parametrization.init())}
+        if res.theta is not None:
+            certified["reported"] = _certified_entry(spec, problem, res.theta)
+    elif spec.volume is not None:  # the start's and the reported design's volume, from fresh samples
         start = _Designs(spec, problem).of_theta(problem.parametrization.init())
         volumes = {"start": _volume_estimate(spec, start)}
         if res.theta is not None:
@@ -943,6 +950,7 @@ def run_method_tune(spec: TuneSpec, method: str, budget_s: float, seed: int) -> 
         "total": {} if spec.volume is not None else
         {_grid_name(st): maps_total(st, span, q2_span) * len(spec.set_points) for st in spec.verify.grids_deg},
         **({"volume": volumes, "training_samples": spec.volume.training_samples} if volumes is not None else {}),
+        **({"certified": certified} if certified is not None else {}),
         **({"set_points": by_set_point} if spec.goal.set_points_deg is not None else {}),
         "constraint": dump(spec.constraint),
         "goal": dump(spec.goal),
@@ -954,6 +962,19 @@ def run_method_tune(spec: TuneSpec, method: str, budget_s: float, seed: int) -> 
     trace = "elapsed_s,best_score\n" + "".join(f"{t},{b}\n" for t, b in res.trace)
     files = {"result.json": json_bytes(doc), "trace.csv": trace.encode(), "config.toml": to_toml(dump(spec)).encode()}
     return doc, files
+
+
+def _certified_entry(spec: TuneSpec, problem: Problem, theta) -> dict:
+    """A design's proven set in the ``[volume]`` box (:func:`jaxacrobot.tune.certified.certified_scores`,
+    the tuners' own score) and its share's smooth upper bound (the band ellipsoid's)."""
+    th = np.asarray(theta, dtype=np.float64)[None]
+    sc = certified_scores(problem, th, spec.sim.dt, spec.criteria.tolerance_deg, seed=spec.volume.seed)
+    log_share, _, _ = surrogate_fn(problem, spec.sim.dt, spec.criteria.tolerance_deg).value(th[0])
+    return {"fraction": None if not sc.feasible[0] else float(sc.fraction[0]), "exact": bool(sc.exact[0]),
+            "proven_level": None if not np.isfinite(sc.level[0]) else float(sc.level[0]),
+            "feasible": bool(sc.feasible[0]), "band_bound": float(np.exp(log_share)),
+            "what": "the share of the [volume] box inside the design's proven invariant set (docs/certificate.md); "
+                    "band_bound: the ellipsoid at the tolerance band's level, an upper bound the proof may not reach"}
 
 
 def _volume_estimate(spec: TuneSpec, d: dict) -> dict:

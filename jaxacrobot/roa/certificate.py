@@ -150,15 +150,16 @@ def _band_level(frame: proof.Frame, xi_eq, q1_star: float, tol: float) -> float:
     return float(frame.lam_T * rho * rho * (1.0 - 1e-9))
 
 
-def _search(program, P, xi_eq, frame, c_band, q1_star, tol, max_proofs):
+def _search(program, P, xi_eq, frame, c_band, q1_star, tol, max_proofs, bracket=1.3):
     """The largest proven level found up to ``c_band`` in at most ``max_proofs`` proofs.
 
     A proof's ``margin`` is ``1 - r`` with ``r`` its bound over what it must stay below;
     ``r`` grows like a power ``c^q`` of the level (``q`` between 1/2 and 1 for quadratic and
     cubic remainders), fitted from the proofs so far, and the next level aims at ``r = 0.95``
     (first 0.9, with the conservative ``q = 1/2``) inside the bracket of the best proven and
-    the least failed level. Stops when that bracket is within 30% or the fit promises less
-    than 10% more.
+    the least failed level. Stops when that bracket is within ``bracket`` (the ratio of the
+    least failed to the best proven level; default 30%) or the fit promises less than 10% more
+    (``(bracket - 1) / 3`` when ``bracket`` is below 1.3).
     """
     best = failed = None
     points = []  # (log c, log r) of proofs with a finite margin
@@ -171,7 +172,7 @@ def _search(program, P, xi_eq, frame, c_band, q1_star, tol, max_proofs):
             best = res
         else:
             failed = res if failed is None or c < failed.level else failed
-        if best is not None and (failed is None or failed.level <= 1.3 * best.level):
+        if best is not None and (failed is None or failed.level <= bracket * best.level):
             break
         if math.isfinite(res.margin) and res.margin < 1:
             points.append((math.log(c), math.log(1.0 - res.margin)))
@@ -190,9 +191,11 @@ def _search(program, P, xi_eq, frame, c_band, q1_star, tol, max_proofs):
             nxt = math.exp(x + (math.log(target) - y) / q)
         # stay strictly inside the bracket; stop when the model promises less than 10% more
         if best is not None:
-            if nxt <= 1.1 * lo:
+            gain = min(0.1, (bracket - 1.0) / 3.0)
+            if nxt <= (1.0 + gain) * lo:
                 break
-            nxt = min(max(nxt, lo * 1.05), hi / 1.05)
+            inner = min(1.05, 1.0 + gain / 2.0)
+            nxt = min(max(nxt, lo * inner), hi / inner)
             if not lo < nxt < hi:
                 nxt = math.sqrt(lo * hi)
         else:
@@ -216,6 +219,7 @@ def certify(
     decay: float = 0.5,
     max_proofs: int = 8,
     P=None,
+    bracket: float = 1.3,
 ) -> Certificate | None:
     """Find a proven invariant sublevel set of the closed loop's quadratic Lyapunov function.
 
@@ -240,6 +244,9 @@ def certify(
         P: (n, n) a symmetric positive definite matrix to certify instead of the Lyapunov
             equation's (e.g. :func:`jaxacrobot.roa.shape.shape_lyapunov`'s); ``decay`` is
             then unused. Its level is searched and proven alike.
+        bracket: the level search stops once the least failed level is within this factor
+            of the best proven one (> 1; smaller: a level closer to the largest provable one,
+            at more proofs, e.g. a tuning goal's, :mod:`jaxacrobot.tune.certified`).
 
     Returns:
         The certificate, or None when the equilibrium is not exponentially stable for
@@ -262,6 +269,8 @@ def certify(
         raise ValueError(f"decay: must lie in (0, 1), got {decay!r}")
     if not (isinstance(max_proofs, int) and max_proofs >= 1):
         raise ValueError(f"max_proofs: must be an int >= 1, got {max_proofs!r}")
+    if not (isinstance(bracket, (int, float)) and math.isfinite(bracket) and bracket > 1):
+        raise ValueError(f"bracket: must be a finite number > 1, got {bracket!r}")
     if jax.dtypes.canonicalize_dtype(np.float64) != np.float64:
         return None  # the proof covers float64 sweeps (the float32 sweep retires nothing early)
     x_eq = np.asarray(x_eq, dtype=float)
@@ -310,7 +319,7 @@ def certify(
     c_band = _band_level(frame, xi_eq, q1_star, tol)
     if not c_band > 0:
         return None
-    best, _ = _search(program, P, xi_eq, frame, c_band, q1_star, tol, max_proofs)
+    best, _ = _search(program, P, xi_eq, frame, c_band, q1_star, tol, max_proofs, bracket)
     if best is None:
         return None
     # the sweep's test fl(V) <= level: |fl(V) - V| <= gamma |d|^T |P| |d| <= gamma abs_ratio V

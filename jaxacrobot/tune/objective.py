@@ -1,10 +1,13 @@
 """The tuning problem: goal, actuator constraint, and the differentiable objective.
 
-Two goals:
+The goals:
 
 * ``count``: maximize the soft fraction of the training grid brought to rest; with
   ``set_points_deg``, of the training grid around each of several set points of the robot
   (the summed basins: :attr:`Problem.parts`, one single-set-point problem per set point);
+* ``volume``: the same of a fixed sample of a box of initial states (the full-state basin);
+* ``certified``: maximize the share of a box of initial states that the candidate's proven
+  invariant set covers (:mod:`jaxacrobot.tune.certified`, which has its own surrogate);
 * ``minimize``: minimize one bounded design variable (e.g. the wheel radius ``model.r``)
   subject to a soft coverage of at least ``coverage`` (co-design).
 
@@ -52,6 +55,7 @@ from jaxacrobot.control.uncertain import generalized_plant, uncertain_linearizat
 from jaxacrobot.model.equilibria import equilibrium
 from jaxacrobot.model.plant import ForceLimited, Saturated, make_plant
 from jaxacrobot.roa.sweep import device_mesh
+from jaxacrobot.roa.volume import VolumeBox
 from jaxacrobot.spec import FieldError
 from jaxacrobot.tune.surrogate import Margins, SurrogateSpec, hard_fraction, margins
 from jaxacrobot.tune.validation import Validation, check_names, field_bounds
@@ -60,7 +64,7 @@ from jaxacrobot.tune.variables import Parametrization
 
 __all__ = ["Constraint", "Goal", "HinfSynthesisOptions", "Problem", "Evaluation", "Realized", "realize",
            "Surrogate", "surrogate", "evaluate", "constraint_names", "al_update", "sharded_margins", "validity", "grid_shift",
-           "robust_margin"]
+           "robust_margin", "constraint_values"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,8 +149,9 @@ class Goal:
     Attributes:
         kind: ``"count"`` (the soft count of the training grid), ``"volume"`` (the same of a
             fixed sample of a box of initial states, velocities too: the full-state basin; the
-            tuning driver builds it) or ``"minimize"`` (a bounded variable, with the soft
-            ``coverage`` as a constraint).
+            tuning driver builds it), ``"certified"`` (the share of the box, :attr:`Problem.box`,
+            inside the candidate's proven invariant set: :mod:`jaxacrobot.tune.certified`) or
+            ``"minimize"`` (a bounded variable, with the soft ``coverage`` as a constraint).
         variable: the minimized variable's path (``"model.r"``), for ``"minimize"``.
         coverage: ``"minimize"``: the fraction of the training grid to cover (default 0.95).
         bisect_steps: ``"minimize"``: exact bisection steps on the variable with the others
@@ -156,22 +161,22 @@ class Goal:
             schedule's goal); None: the problem's one set point.
     """
 
-    kind: Literal["count", "volume", "minimize"] = "count"
+    kind: Literal["count", "volume", "certified", "minimize"] = "count"
     variable: str | None = None
     coverage: float | None = None
     bisect_steps: int | None = None
     set_points_deg: tuple[float, ...] | None = None
 
     def __post_init__(self):
-        if self.kind not in ("count", "volume", "minimize"):
-            raise FieldError("Goal", "kind", f"expected 'count', 'volume' or 'minimize', got {self.kind!r}")
+        if self.kind not in ("count", "volume", "certified", "minimize"):
+            raise FieldError("Goal", "kind", f"expected 'count', 'volume', 'certified' or 'minimize', got {self.kind!r}")
         sp = self.set_points_deg
         if sp is not None:
             if self.kind != "count":
                 raise FieldError("Goal", "set_points_deg", "only with kind = \"count\" (the summed basins)")
             if not sp or any(not 0.0 < float(q) < 90.0 for q in sp) or len(set(sp)) != len(sp):
                 raise FieldError("Goal", "set_points_deg", f"expected distinct set points in (0, 90) deg, got {list(sp)}")
-        if self.kind in ("count", "volume"):
+        if self.kind in ("count", "volume", "certified"):
             for name in ("variable", "coverage", "bisect_steps"):
                 if getattr(self, name) is not None:
                     raise FieldError("Goal", name, "only with kind = \"minimize\"")
@@ -231,6 +236,8 @@ class Problem:
         q2_span: ``(lo, hi)`` q2 offsets (rad) from each candidate's set point that its
             cylinder's working range must cover; None: the training grid's (``x0s``). The
             validation's margin widens it.
+        box: ``goal.kind = "certified"``: the box of initial-state offsets
+            (:class:`~jaxacrobot.roa.volume.VolumeBox`) whose share the proven set covers.
 
     With ``goal.set_points_deg`` the problem is the sum of :attr:`parts`: one problem per set
     point, whose training grid is ``x0s`` moved from the start's balance point at ``q1`` to
@@ -249,8 +256,11 @@ class Problem:
     devices: int = 0
     validation: Validation = Validation()
     q2_span: tuple[float, float] | None = None
+    box: VolumeBox | None = None
 
     def __post_init__(self):
+        if (self.goal.kind == "certified") != (self.box is not None):
+            raise FieldError("", "volume", "goal.kind = \"certified\" and a box go together")
         if self.goal.kind == "minimize":
             names = self.parametrization.names
             if self.goal.variable not in names or \
@@ -359,7 +369,8 @@ class Problem:
     def _key(self):
         goal = (self.goal.kind, self.goal.variable, self.goal.coverage, self.goal.set_points_deg)  # bisect_steps: the driver's
         return (self.parametrization, self.constraint, goal, self.x0s.shape, self.x0s.tobytes(), self.spec,
-                self.q1, self.fidelity, self.synthesis, self.penalty, self.devices, self._checks, self._q2_cover)
+                self.q1, self.fidelity, self.synthesis, self.penalty, self.devices, self._checks, self._q2_cover,
+                self.box)
 
     # compared by value, so that jitted objectives are cached across identical problems
     def __eq__(self, other):
@@ -476,6 +487,22 @@ def constraint_names(problem: Problem) -> tuple[str, ...]:
     return tuple(names)
 
 
+def constraint_values(problem: Problem, gain_norm, robust=None, validity=None, soft=None) -> Array:
+    """``g`` (:func:`constraint_names` order, ``<= 0`` feasible): the gain bound's ``|K| / max - 1``,
+    the robust-stability constraint's ``robust``, ``goal.coverage - soft`` of a minimized variable,
+    the candidate checks' ``validity``."""
+    gs = []
+    if problem.constraint.gain_norm_max is not None:
+        gs.append(gain_norm / problem.constraint.gain_norm_max - 1.0)
+    if problem.constraint.robust:
+        gs.append(robust)
+    if problem.goal.kind == "minimize":
+        gs.append(problem.goal.coverage - soft)
+    if problem.checks:
+        gs += list(validity)
+    return jnp.stack(gs) if gs else jnp.zeros((0,))
+
+
 class Evaluation(NamedTuple):
     """What one objective evaluation measured (all () arrays, ``g`` (n_constraints,)).
 
@@ -585,22 +612,14 @@ def evaluate(problem: Problem, theta, temperature: Array, multipliers: Array) ->
     sur = surrogate(problem, par.candidate_at(theta), temperature)
     m, gain_norm = sur.margins, sur.gain_norm
     soft = jnp.mean(m.dwell)
-    gs = []
-    if problem.constraint.gain_norm_max is not None:
-        gs.append(gain_norm / problem.constraint.gain_norm_max - 1.0)
-    if problem.constraint.robust:
-        gs.append(sur.robust)
     values = jnp.stack([jnp.asarray(v, dtype=jnp.float64) for v in par.values(theta)])
     if problem.goal.kind == "minimize":
         i = par.index(problem.goal.variable)
         var = par.variables[i]
         objective = (values[i] - var.lo) / (var.hi - var.lo)
-        gs.append(problem.goal.coverage - soft)
     else:
         objective = -soft
-    if problem.checks:
-        gs += list(sur.validity)
-    g = jnp.stack(gs) if gs else jnp.zeros((0,))
+    g = constraint_values(problem, gain_norm, sur.robust, sur.validity, soft)
     loss = objective + jnp.sum(_psi(g, multipliers, problem.penalty))
     ev = Evaluation(loss, objective, soft, hard_fraction(m.margin), jnp.mean(m.diverged.astype(jnp.float64)),
                     jax.lax.stop_gradient(g), gain_norm, values, sur.ok)

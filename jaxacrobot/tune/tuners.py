@@ -78,6 +78,7 @@ from jaxacrobot.roa.grid import GridSpec
 from jaxacrobot.roa.population import _ran as _population_ran
 from jaxacrobot.roa.sweep import _ran as _sweep_ran
 from jaxacrobot.roa.sweep import DEFAULT_DT, Criteria
+from jaxacrobot.tune.certified import certified_scores, surrogate_fn
 from jaxacrobot.tune.objective import Problem, constraint_names, evaluate
 from jaxacrobot.tune.optimize import OptimizerSpec, optimize, theta_of_row
 from jaxacrobot.tune.refine import evaluate_jacobian, margin_jacobian_fn, normalized_ascent
@@ -161,7 +162,8 @@ class Budget:
     Attributes:
         seconds: the budget (s).
         counts: ``{"surrogate_simulations", "gradient_evaluations", "exact_simulations",
-            "candidates", "infeasible"}``.
+            "certificates", "candidates", "infeasible"}`` (``certificates``: the proofs of
+            ``goal.kind = "certified"``'s exact scores, one per feasible candidate).
     """
 
     def __init__(self, seconds: float):
@@ -172,7 +174,7 @@ class Budget:
         self.t0 = time.perf_counter()
         self._last: dict = {}
         self.counts = {"surrogate_simulations": 0, "gradient_evaluations": 0, "exact_simulations": 0,
-                       "candidates": 0, "infeasible": 0}
+                       "certificates": 0, "candidates": 0, "infeasible": 0}
 
     def elapsed(self) -> float:
         """Seconds since the run started (process 0's clock when several processes run it)."""
@@ -253,11 +255,15 @@ class TunerResult:
     info: dict
 
 
-def exact_scores(problem: Problem, res: ExactCounts) -> np.ndarray:
-    """(D,) the exact score of each candidate (larger is better; see the module docstring)."""
-    robust = res.robust if res.robust is not None else np.full(res.count.shape, np.nan)
+def exact_scores(problem: Problem, res) -> np.ndarray:
+    """(D,) the exact score of each candidate (larger is better; see the module docstring) from
+    its :class:`~jaxacrobot.tune.verify.ExactCounts`, or for ``goal.kind = "certified"`` its
+    :class:`~jaxacrobot.tune.certified.CertifiedScores`."""
+    robust = res.robust if res.robust is not None else np.full(res.ok.shape, np.nan)
     infeasible = -(1.0 + constraint_excess(problem, res.ok, res.gain_norm, robust, res.violation))
-    if problem.goal.kind == "minimize":
+    if problem.goal.kind == "certified":
+        score = np.nan_to_num(res.fraction)
+    elif problem.goal.kind == "minimize":
         par = problem.parametrization
         i = par.index(problem.goal.variable)
         var = par.variables[i]
@@ -295,14 +301,19 @@ class _Run:
         if not self.budget.allows(kind):
             return None
         t0 = time.perf_counter()
-        res = exact_counts(self.problem, thetas, self.exact.grid, self.exact.criteria, self.exact.dt,
-                           early_retirement=self.exact.early_retirement, devices=self.exact.devices)
+        if self.problem.goal.kind == "certified":
+            res = certified_scores(self.problem, thetas, self.exact.dt, self.exact.criteria.tolerance_deg)
+            paid = "certificates"
+        else:
+            res = exact_counts(self.problem, thetas, self.exact.grid, self.exact.criteria, self.exact.dt,
+                               early_retirement=self.exact.early_retirement, devices=self.exact.devices)
+            paid = "exact_simulations"
         self.budget.spent(kind, t0)
         scores = exact_scores(self.problem, res)
         c = self.budget.counts
         c["candidates"] += 0 if drawn else len(scores)
         c["infeasible"] += int((~res.feasible).sum())
-        c["exact_simulations"] += int(res.feasible.sum())
+        c[paid] += int(res.feasible.sum())
         for th, s in zip(thetas, scores):
             self.seen[tuple(np.round(th, 12))] = float(s)
             if s > self.best_score:
@@ -649,6 +660,79 @@ def _screened(run: _Run, rng: np.random.Generator, t_exact: float, jac_future) -
                        "search_until_s": round(until, 3)}}
 
 
+def _band_ascent(run: _Run, spec: OptimizerSpec, until: float) -> dict:
+    """``goal.kind = "certified"``: Adam (``spec.learning_rate``, constant) on the band surrogate's
+    penalized loss (:func:`~jaxacrobot.tune.certified.surrogate_fn`) from the start, at most
+    ``spec.iterations`` steps, until ``until`` seconds of the budget; ``theta`` stays in the box. A
+    non-finite value or gradient sends the iterate back to the last finite one with half the step.
+    Returns ``{"theta", "share", "iterations", ...}``: the best feasible iterate's ``theta`` and its
+    surrogate share (None where no iterate was feasible)."""
+    import optax
+
+    fns = surrogate_fn(run.problem, run.exact.dt, run.exact.criteria.tolerance_deg)
+    opt = optax.adam(spec.learning_rate)
+    lo, hi = run.lo, run.lo + run.width
+    th = np.clip(np.asarray(run.problem.parametrization.init(), dtype=np.float64), lo, hi)
+    state = opt.init(jnp.asarray(th))
+    best_th, best, last_good, scale, k, backs = None, -math.inf, th, 1.0, 0, 0
+    while k <= spec.iterations and run.budget.fits(run.budget.last("band gradient"), until):
+        t0 = time.perf_counter()
+        (loss, (log_share, g, ok)), grad = fns.loss_grad(jnp.asarray(th))
+        run.budget.spent("band gradient", t0)
+        run.budget.counts["gradient_evaluations"] += 1
+        k += 1
+        loss, log_share, g, grad = float(loss), float(log_share), np.asarray(g), np.asarray(grad)
+        if not (math.isfinite(loss) and np.all(np.isfinite(grad))):
+            th, scale, backs = last_good, scale / 2.0, backs + 1
+            continue
+        last_good = th
+        if bool(ok) and np.all(g <= 0.0) and log_share > best:
+            best_th, best = th.copy(), log_share
+        with jax.numpy_dtype_promotion("standard"):
+            updates, state = opt.update(jnp.asarray(grad), state)
+        th = np.clip(th + scale * np.asarray(updates), lo, hi)
+    return {"theta": best_th, "share": None if best_th is None else math.exp(best), "iterations": k,
+            "step_backs": backs}
+
+
+def _band_draws(run: _Run, rng: np.random.Generator, until: float) -> dict:
+    """The ablation of :func:`_band_ascent`: the band surrogate at the start, then at uniform draws
+    in the box, until ``until`` seconds of the budget; the best feasible one (same return)."""
+    fns = surrogate_fn(run.problem, run.exact.dt, run.exact.criteria.tolerance_deg)
+    th = np.asarray(run.problem.parametrization.init(), dtype=np.float64)
+    best_th, best, k = None, -math.inf, 0
+    while run.budget.fits(run.budget.last("band value"), until):
+        t0 = time.perf_counter()
+        log_share, g, ok = (np.asarray(v) for v in fns.value(jnp.asarray(th)))
+        run.budget.spent("band value", t0)
+        run.budget.counts["surrogate_simulations"] += 1
+        k += 1
+        if bool(ok) and np.all(g <= 0.0) and math.isfinite(float(log_share)) and float(log_share) > best:
+            best_th, best = th.copy(), float(log_share)
+        th = run.theta_of(rng.uniform(size=len(run.lo)))
+    return {"theta": best_th, "share": None if best_th is None else math.exp(best), "evaluations": k}
+
+
+#: recommended, ``goal.kind = "certified"``: the share of the budget the surrogate phase may take
+BAND_FRACTION = 0.25
+
+
+def _recommended_certified(run: _Run, seed: int, spec: OptimizerSpec, gradient: bool) -> dict:
+    """``goal.kind = "certified"``: the band surrogate's ascent (:func:`_band_ascent`; the
+    ablation: :func:`_band_draws`) for at most :data:`BAND_FRACTION` of the budget, its best
+    feasible design certified exactly, then CMA-ES (as ``cmaes``) on the exact scores from there."""
+    rng = np.random.default_rng(seed + 7919)
+    until = BAND_FRACTION * run.budget.seconds
+    phase = _band_ascent(run, spec, until) if gradient else _band_draws(run, rng, until)
+    th = phase.pop("theta")
+    x0 = None
+    if th is not None:
+        x0 = run.u_of(th)
+        run.count(th[None])
+    phase["elapsed_s"] = round(run.budget.elapsed(), 3)
+    return {"surrogate": {**phase, "gradient": gradient}, "global": _cma(run, seed, run.budget.seconds, x0=x0)}
+
+
 _jacobians: dict = {}  # problem -> Future of its compiled margin Jacobian (cold_start() drops them)
 
 
@@ -684,6 +768,7 @@ def cold_start() -> None:
     jax.clear_caches()
     _jacobians.clear()
     _surrogate_score_fn.cache_clear()
+    surrogate_fn.cache_clear()
     _population_ran.clear()
     _sweep_ran.clear()
 
@@ -710,10 +795,20 @@ def run_method(problem: Problem, method: str, *, budget_s: float, seed: int, exa
         raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
     budget = Budget(budget_s)
     run = _Run(problem, exact, budget)
-    chosen_by = "exact training count"
-    if method == "gradient":
+    certified = problem.goal.kind == "certified"
+    chosen_by = "exact certified share" if certified else "exact training count"
+    if method == "gradient" and certified:
+        info = _band_ascent(run, optimizer, budget.seconds)
+        theta = None if info["theta"] is None else tuple(float(v) for v in info.pop("theta"))
+        info.pop("theta", None)
+        score, chosen_by = info["share"], "surrogate band share"
+    elif method == "gradient":
         theta, score, info = _gradient(run, optimizer)
         chosen_by = "surrogate hard count"
+    elif certified and method in ("recommended", "recommended_no_gradient"):
+        info = _recommended_certified(run, seed, optimizer, gradient=method == "recommended")
+        theta = None if run.best_theta is None or run.best_score < 0 else tuple(float(v) for v in run.best_theta)
+        score = None if theta is None else run.best_score
     else:
         if method == "random":
             info = _random(run, seed)
