@@ -330,8 +330,21 @@ def tuners(r: Lookup) -> str:
             "| --- | --- |" + " --- |" * len(TUNER_METHODS)]
     for name, prob in d["problems"].items():
         config = tomllib.loads((ROOT / prob["config"]).read_text())
-        totals = _grid_totals(config)
+        certified = config.get("goal", {}).get("kind") == "certified"
+        totals = {} if certified else _grid_totals(config)
         command = f"python experiments/benchmarks/tuners.py --problem {name}"
+        if certified:  # the proven set's share of the box (a fraction, no grid)
+            cells = []
+            for m in TUNER_METHODS:
+                vals = [v for v in prob["methods"].get(m, {}).get("certified_share", []) if v is not None]
+                if not vals:
+                    cells.append("—")
+                    continue
+                med = statistics.median(vals)
+                r._add(f"{name} {m} certified share median of {len(vals)}", command, med, 1.0, rel)
+                cell = f"{med:.4g}" if len(vals) == 1 else f"{med:.4g} [{min(vals):.4g}–{max(vals):.4g}]"
+                cells.append(f"**{cell}**" if m == prob.get("recommended") else cell)
+            rows.append(f"| `{name}` ({prob['dims']}) | certified share of the box | " + " | ".join(cells) + " |")
         for grid in sorted(totals, key=lambda g: -float(g.removesuffix("deg"))):
             cells = []
             for m in TUNER_METHODS:

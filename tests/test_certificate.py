@@ -600,3 +600,27 @@ def test_a_kept_certificate_is_the_computed_one_and_other_inputs_miss(tmp_path, 
     calls.clear()
     roa_driver.reference(spec, s)  # the same inputs under other source files: computed again
     assert calls == ["rest", "certify"]
+
+
+def test_the_result_cache_keeps_its_most_recently_used_entries(tmp_path, monkeypatch):
+    """drivers.memo is bounded: beyond MAX_ENTRIES a write removes the least recently used entry,
+    and a hit counts as a use."""
+    import time
+
+    from jaxacrobot.drivers import memo
+
+    monkeypatch.setenv("JAXACROBOT_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(memo, "_ON", [True])
+    monkeypatch.setattr(memo, "MAX_ENTRIES", 3)
+    calls = []
+
+    def get(i):
+        time.sleep(0.02)  # distinct modification times
+        return memo.cached("probe", (np.float64(i),), lambda: calls.append(i) or 10 * i)
+
+    assert [get(i) for i in (0, 1, 2)] == [0, 10, 20] and calls == [0, 1, 2]
+    assert get(0) == 0 and calls == [0, 1, 2]  # a hit: entry 0 is now the most recently used
+    assert get(3) == 30  # a fourth entry: the least recently used one (1) goes
+    assert len(list((tmp_path / "results" / "probe").glob("*.pkl"))) == 3
+    assert [get(i) for i in (0, 2, 3)] == [0, 20, 30] and calls == [0, 1, 2, 3]
+    assert get(1) == 10 and calls == [0, 1, 2, 3, 1]  # computed again

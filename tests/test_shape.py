@@ -103,3 +103,24 @@ def test_volume_config_records_the_shaped_set_and_maps_refuse_it():
         load_toml(RoaSpec, configs / "fig2_spong_lqr.toml", ("proof.lyapunov=\"shaped\"",))
     with pytest.raises(ConfigError, match=r"proof\.lyapunov"):
         load_toml(VolumeSpec, configs / "volume_spong.toml", ("proof.lyapunov=\"sos\"",))
+
+
+def test_volume_config_records_the_union_of_the_equations_and_the_shaped_sets():
+    from pathlib import Path
+
+    from jaxacrobot.drivers.volume import VolumeSpec, run_volume
+    from jaxacrobot.spec import load_toml
+
+    configs = Path(__file__).resolve().parents[1] / "experiments" / "configs"
+    spec = load_toml(VolumeSpec, configs / "volume_spong.toml",
+                     ("volume.samples=256", "volume.replicates=8", "volume.slice_points=0",
+                      "proof.lyapunov=\"union\""))
+    cert = run_volume(spec)["certified"]
+    eq, sh = cert["pieces"]
+    assert cert["lyapunov"] == "union" and (eq["lyapunov"], sh["lyapunov"]) == ("equation", "shaped")
+    assert cert["shaping"]["proven"] and sh["proven_level"] == cert["shaping"]["inner_level"]
+    # the union holds each set, and no more than both
+    lo, hi = cert["ci95"]
+    assert lo <= cert["fraction"] <= hi and cert["fraction"] == pytest.approx(eq["share"] + sh["share"], rel=1e-12)
+    assert hi >= max(eq["fraction"], sh["fraction"]) and lo <= eq["fraction"] + sh["fraction"]
+    assert eq["share"] == pytest.approx(eq["fraction"], rel=0.05)  # the first piece's share: its own set

@@ -49,6 +49,76 @@ def test_interval_covers_a_known_volume(d, sub):
     assert abs(covered / 600 - 0.95) <= 0.03, covered / 600
 
 
+# ------------------------------------------------------------------ a union of proven sets
+
+_UNIT = VolumeBox(q1_deg=(-math.degrees(1.0), math.degrees(1.0)), q2_deg=(-math.degrees(1.0), math.degrees(1.0)),
+                  q1dot_rad_s=(-1.0, 1.0), q2dot_rad_s=(-1.0, 1.0))  # [-1, 1]^4 in state units
+_NAMES = ("q1", "q2", "q1dot", "q2dot")
+
+
+def _ellipsoid(axes, center=(0.0, 0.0, 0.0, 0.0)):
+    """A stand-in certificate: the set ``{(x - center)^T P (x - center) <= 1}`` with half-axes ``axes``."""
+    from jaxacrobot.roa.certificate import Certificate
+
+    P = np.diag(1.0 / np.asarray(axes, dtype=float) ** 2)
+    return Certificate(P, 1.0, np.asarray(center, dtype=float), 0, 1.0)
+
+
+def _ball_volume(axes):
+    return math.pi ** 2 / 2 * float(np.prod(axes))  # the 4-ball's volume pi^2/2 times the half-axes
+
+
+def test_union_of_nested_and_of_disjoint_sets_has_their_known_volume():
+    from jaxacrobot.roa.volume import certified_union
+
+    inner, outer = _ellipsoid([0.2, 0.3, 0.2, 0.4]), _ellipsoid([0.4, 0.5, 0.3, 0.6])
+    u = certified_union([inner, outer], np.zeros(4), _UNIT, _NAMES, samples=1 << 14)
+    truth = _ball_volume([0.4, 0.5, 0.3, 0.6]) / 16.0  # the outer set: it holds the inner
+    assert not u.exact and u.ci95[0] <= truth <= u.ci95[1] and abs(u.fraction / truth - 1) < 0.02
+    assert u.shares[0] == pytest.approx(_ball_volume([0.2, 0.3, 0.2, 0.4]) / 16.0, rel=0.03)
+    a, b = _ellipsoid([0.3] * 4, (-0.5, 0, 0, 0)), _ellipsoid([0.2, 0.3, 0.4, 0.3], (0.5, 0, 0, 0))
+    u = certified_union([a, b], np.zeros(4), _UNIT, _NAMES, samples=1 << 14)
+    truth = (_ball_volume([0.3] * 4) + _ball_volume([0.2, 0.3, 0.4, 0.3])) / 16.0
+    assert u.ci95[0] <= truth <= u.ci95[1] and abs(u.fraction / truth - 1) < 0.02
+    # one set alone: its certified_set, exact where it lies in the box; None entries skipped
+    from jaxacrobot.roa.volume import certified_set
+
+    one = certified_union([None, a], np.zeros(4), _UNIT, _NAMES)
+    ref = certified_set(a, np.zeros(4), _UNIT, _NAMES)
+    assert one.exact and one.fraction == ref.fraction == pytest.approx(_ball_volume([0.3] * 4) / 16.0, rel=1e-12)
+    assert certified_union([None], np.zeros(4), _UNIT, _NAMES) is None
+
+
+def test_union_of_crossing_sets_against_plain_monte_carlo():
+    """Two crossing ellipsoids, one cut by the box: the union estimate against 2^22 iid uniform
+    points of the box (binomial 95 % interval); the intervals overlap."""
+    from jaxacrobot.roa.volume import certified_union
+
+    a, b = _ellipsoid([0.9, 0.3, 0.3, 0.3]), _ellipsoid([0.3, 1.4, 0.3, 0.5], (0.1, 0.2, 0, 0))
+    u = certified_union([a, b], np.zeros(4), _UNIT, _NAMES, samples=1 << 16, seed=3)
+    pts = np.random.default_rng(0).uniform(-1.0, 1.0, size=(1 << 22, 4))
+    ins = lambda c: np.einsum("bi,ij,bj->b", pts - c.xi_eq, c.P, pts - c.xi_eq) <= 1.0
+    hit = ins(a) | ins(b)
+    p = hit.mean()
+    half = 1.96 * math.sqrt(p * (1 - p) / hit.size)
+    assert u.ci95[0] <= p + half and p - half <= u.ci95[1], (u.fraction, u.ci95, p, half)
+    assert u.fraction > max(ins(a).mean(), ins(b).mean())
+
+
+def test_union_interval_covers_a_known_volume():
+    """Nested sets (the union is the outer one, known in closed form): the union's interval of 8
+    replicates of 64 points per set covers it in 95 % +- 4 % of 300 repetitions."""
+    from jaxacrobot.roa.volume import certified_union
+
+    inner, outer = _ellipsoid([0.3, 0.3, 0.5, 0.2]), _ellipsoid([0.5, 0.4, 0.6, 0.3])
+    truth = _ball_volume([0.5, 0.4, 0.6, 0.3]) / 16.0
+    covered = 0
+    for rep in range(300):
+        u = certified_union([inner, outer], np.zeros(4), _UNIT, _NAMES, samples=512, replicates=8, seed=10 * rep)
+        covered += u.ci95[0] <= truth <= u.ci95[1]
+    assert abs(covered / 300 - 0.95) <= 0.04, covered / 300
+
+
 def test_estimate_counts_and_history():
     inside = lambda p: p[:, 0] + p[:, 1] < 0.7  # a triangle, area 0.245
     est = rqmc_fraction(inside, [0, 0], [1, 1], samples=4096, replicates=16, seed=1, batch=1024)

@@ -1,4 +1,4 @@
-"""Proven inner estimates of a basin: the Lyapunov equation's quadratic V against one shaped by gradient.
+"""Proven inner estimates of a basin: the Lyapunov equation's quadratic V, one shaped by gradient, their union.
 
 The loop and box: a volume config (default ``experiments/configs/volume_spong.toml``, Spong's
 Acrobot with Spong's LQR). Two sublevel sets proven inside the basin by the same proofs (the
@@ -8,7 +8,10 @@ criteria):
 
 * ``equation``: ``V`` of the early-retirement certificate (the discrete Lyapunov equation);
 * ``shaped``: ``V`` shaped by gradient for the box (:func:`jaxacrobot.roa.shape.shape_lyapunov`,
-  ``[proof] lyapunov = "shaped"``), certified with ``certify(P=)``.
+  ``[proof] lyapunov = "shaped"``), certified with ``certify(P=)``;
+* ``union``: the union of the two proven sets (``[proof] lyapunov = "union"``,
+  :func:`jaxacrobot.roa.volume.certified_union`), the sublevel set of ``min(V_eq / c_eq,
+  V_shaped / c_shaped)``: its share of the box with its interval.
 
 For each: the proven set's volume fraction of the box (closed form, or sampled in its bounding
 box with an interval), its extent in ``q1``, the proof's levels and costs, and 512 states drawn
@@ -48,7 +51,7 @@ def main() -> None:
     from jaxacrobot.drivers.roa import layers_document, proven_layers, reference, setup
     from jaxacrobot.drivers.volume import VolumeSpec, shaped_certificate, shaping_document
     from jaxacrobot.roa import sweep
-    from jaxacrobot.roa.volume import certified_set
+    from jaxacrobot.roa.volume import certified_set, certified_union
     from jaxacrobot.spec import dump, load_toml
 
     spec = load_toml(VolumeSpec, args.config)
@@ -78,15 +81,16 @@ def main() -> None:
                "samples_converged": [int(conv.sum()), int(conv.size)]}
         if layers is not cert:
             doc.update({k: v for k, v in layers_document(layers).items() if k not in ("levels", "decrease")})
-        return doc
+        return doc, layers
 
-    equation = entry(ref.certificate, t_cert)
+    equation, eq_layers = entry(ref.certificate, t_cert)
     t0 = time.perf_counter()
     shaped, own = shaped_certificate(spec, s, ref)
     t_shape = time.perf_counter() - t0
     if own is None:
         raise SystemExit("the shaped V's certificate was not proven: " + json.dumps(shaping_document(shaped, own)))
-    shaped_doc = {**entry(own, t_shape), "shaping": {k: v for k, v in shaping_document(shaped, own).items()
+    shaped_doc, sh_layers = entry(own, t_shape)
+    shaped_doc = {**shaped_doc, "shaping": {k: v for k, v in shaping_document(shaped, own).items()
                                                      if k not in ("P", "what")}}
     drake = None
     drake_file = ROOT / "experiments" / "results" / "benchmarks" / "drake_roa.json"
@@ -95,7 +99,13 @@ def main() -> None:
         rec = json.loads(drake_file.read_text())
         drake = {"fraction": rec["result"]["drake"]["fraction"], "recorded": rec["recorded"]["commit"],
                  "proven_for": rec["result"]["drake"]["proven_for"]}
-    fr = {"equation": equation["fraction"], "shaped": shaped_doc["fraction"]}
+    t0 = time.perf_counter()
+    u = certified_union([eq_layers, sh_layers], s.x_eq, box, s.plant.state_names, seed=spec.volume.seed)
+    union = {"fraction": u.fraction, "ci95": list(u.ci95), "shares": list(u.shares),
+             "estimate_s": round(time.perf_counter() - t0, 2),
+             "over_shaped": round(u.fraction / shaped_doc["fraction"], 3) if shaped_doc["fraction"] else None,
+             "over_equation": round(u.fraction / equation["fraction"], 3) if equation["fraction"] else None}
+    fr = {"equation": equation["fraction"], "shaped": shaped_doc["fraction"], "union": u.fraction}
     if drake is not None:
         fr["drake"] = drake["fraction"]
     record("shaped_lyapunov", {
@@ -105,6 +115,7 @@ def main() -> None:
         "box": {k: v for k, v in dump(box).items() if v is not None},
         "equation": equation,
         "shaped": shaped_doc,
+        "union": union,
         "drake": drake,
         "shaped_over_equation": round(shaped_doc["fraction"] / equation["fraction"], 3) if equation["fraction"] else None,
         "largest": max(fr, key=fr.get),

@@ -333,8 +333,9 @@ def plot_volume_slices(doc: dict, path) -> None:
             ax.pcolormesh(q1s + d1, q2s + d2, conv[i, j].T.astype(float), cmap="Greys", vmin=0, vmax=1.6,
                           shading="nearest")
             ax.plot([q1s], [q2s], "kD", ms=3)
-            if cert is not None and cert["level"] > 0:
-                _certified_outline(ax, cert, q1s, q2s, d1, d2, (v[i], v[j]))
+            for piece in ([] if cert is None else cert.get("pieces") or [cert]):  # a union: each set
+                if piece["level"] > 0:
+                    _certified_outline(ax, piece, q1s, q2s, d1, d2, (v[i], v[j]))
             ax.set_title(f"q1dot {v[i]:g}, q2dot {v[j]:g} rad/s: {int(conv[i, j].sum())}/{conv[i, j].size}",
                          fontsize=7)
             if i == n - 1:
@@ -344,7 +345,8 @@ def plot_volume_slices(doc: dict, path) -> None:
             ax.tick_params(labelsize=7)
     lo, hi = doc["ci95"]
     if cert is not None:
-        fig.text(0.5, 0.005, f"red: the proven set's section (certified fraction of the box {cert['fraction']:.2e})",
+        what = "the proven sets' sections (a union" if cert.get("pieces") else "the proven set's section ("
+        fig.text(0.5, 0.005, f"red: {what}certified fraction of the box {cert['fraction']:.2e})",
                  ha="center", fontsize=8, color="tab:red")
     fig.suptitle(f"{doc['name'] or 'basin'}: converged cells (grey) of (q1, q2) slices at fixed velocities\n"
                  f"volume fraction of the box {doc['fraction']:.4f} [{lo:.4f}, {hi:.4f}] (95 %)", fontsize=9)

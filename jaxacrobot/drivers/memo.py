@@ -14,6 +14,10 @@ computed one field by field.
 
 Off unless a command turns it on: the CLI does unless ``--no-cache``; library calls and the
 test suite compute everything. An unreadable or unwritable entry only costs the computation.
+
+Bounded: a kind keeps at most :data:`MAX_ENTRIES` entries. A hit marks its entry used (its
+modification time); a write beyond the bound removes the least recently used, so entries of
+code that was edited since (unreachable: their keys hold the old source hash) go first.
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ import numpy as np
 
 from jaxacrobot.cache import cache_dir
 
-__all__ = ["cached", "enable", "environment_key", "source_hash", "BLAS_THREAD_VARIABLES"]
+__all__ = ["cached", "enable", "environment_key", "source_hash", "BLAS_THREAD_VARIABLES", "MAX_ENTRIES"]
 
 T = TypeVar("T")
 
@@ -39,6 +43,8 @@ _PACKAGE = Path(__file__).resolve().parents[1]
 #: environment variables that set the BLAS thread count (LAPACK rounds differently per thread count)
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 _ON = [False]
+#: entries kept per kind (the least recently used beyond it are removed when one is written)
+MAX_ENTRIES = 256
 
 
 def enable(on: bool = True) -> None:
@@ -100,15 +106,41 @@ def cached(kind: str, parts: tuple, compute: Callable[[], T]) -> T:
     key = hashlib.sha256((json.dumps(env, sort_keys=True) + _digest(parts)).encode()).hexdigest()[:32]
     path = cache_dir() / "results" / kind / f"{key}.pkl"
     try:
-        return pickle.loads(path.read_bytes())
+        value = pickle.loads(path.read_bytes())
     except Exception:  # noqa: BLE001 - a missing or unreadable entry is a miss
         pass
+    else:
+        try:
+            os.utime(path)  # used now: the pruning keeps it over older ones
+        except OSError:
+            pass
+        return value
     value = compute()
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
         tmp.write_bytes(pickle.dumps(value))
         os.replace(tmp, path)
+        _prune(path.parent, keep=path)
     except OSError:
         pass
     return value
+
+
+def _prune(folder: Path, keep: Path) -> None:
+    """Remove the least recently used entries of ``folder`` beyond :data:`MAX_ENTRIES` (never ``keep``)."""
+    entries = []
+    for p in folder.glob("*.pkl"):
+        try:
+            entries.append((p.stat().st_mtime, p.name, p))
+        except OSError:  # removed meanwhile by another process
+            pass
+    if len(entries) <= MAX_ENTRIES:
+        return
+    entries.sort()
+    for _, _, p in entries[:len(entries) - MAX_ENTRIES]:
+        if p != keep:
+            try:
+                p.unlink()
+            except OSError:
+                pass

@@ -79,7 +79,10 @@ class ProofOptions:
         lyapunov: the quadratic ``V`` the recorded set is proven for: ``"equation"``, the
             early-retirement certificate's (the discrete Lyapunov equation's); ``"shaped"``, one
             shaped by gradient to cover more of the ``[volume]`` box
-            (:func:`jaxacrobot.roa.shape.shape_lyapunov`; volume configs only), proven alike.
+            (:func:`jaxacrobot.roa.shape.shape_lyapunov`; volume configs only), proven alike;
+            ``"union"``, both sets (each proven as ``kind`` says) and their union, the sublevel
+            set of the piecewise-quadratic ``min(V_eq / c_eq, V_shaped / c_shaped)``
+            (:func:`jaxacrobot.roa.volume.certified_union`; volume configs only).
     """
 
     kind: str = "band"
@@ -89,8 +92,9 @@ class ProofOptions:
     def __post_init__(self):
         if self.kind not in ("band", "layers"):
             raise FieldError("ProofOptions", "kind", f"expected \"band\" or \"layers\", got {self.kind!r}")
-        if self.lyapunov not in ("equation", "shaped"):
-            raise FieldError("ProofOptions", "lyapunov", f"expected \"equation\" or \"shaped\", got {self.lyapunov!r}")
+        if self.lyapunov not in ("equation", "shaped", "union"):
+            raise FieldError("ProofOptions", "lyapunov",
+                             f"expected \"equation\", \"shaped\" or \"union\", got {self.lyapunov!r}")
         r = self.max_ratio
         if isinstance(r, bool) or not isinstance(r, (int, float)) or not (math.isfinite(r) and r > 1):
             raise FieldError("ProofOptions", "max_ratio", f"expected a number > 1, got {r!r}")
@@ -148,8 +152,9 @@ class RoaSpec:
             whole_steps(self.criteria.horizon_s, self.sim.dt, "sim.dt")
         except ValueError as err:
             raise FieldError("", "sim.dt", str(err).split(": ", 1)[1]) from None
-        if self.proof.lyapunov == "shaped" and not self._box:
-            raise FieldError("", "proof.lyapunov", "\"shaped\" shapes V for a [volume] box: volume configs only")
+        if self.proof.lyapunov in ("shaped", "union") and not self._box:
+            raise FieldError("", "proof.lyapunov", f"\"{self.proof.lyapunov}\" shapes V for a [volume] box: "
+                             "volume configs only")
 
     _box = False  # a [volume] box to shape V for (VolumeSpec)
 

@@ -239,8 +239,9 @@ class TuneSpec:
         robot = self.model.actuator is not None
         boxed = self.goal.kind in ("volume", "certified")
         if boxed != (self.volume is not None):
+            kind = self.goal.kind if boxed else "volume"
             raise FieldError("", "volume" if boxed else "goal.kind",
-                             f"goal.kind = \"{self.goal.kind if boxed else 'volume'}\" and a [volume] table go together")
+                             f"goal.kind = \"{kind}\" and a [volume] table go together")
         if self.volume is not None:
             check_box_states(self.volume.box, make_plant(self.model, self.plant.fidelity).state_names)
         if robot and self.setpoint.q1_deg is None:
@@ -452,7 +453,6 @@ def closed_loop_poles(spec: TuneSpec, p, controller, q1: float | None = None) ->
 
 
 def _entry(spec: TuneSpec, d: dict, extra: dict, q1: float | None = None) -> dict:
-    gmax = spec.constraint.gain_norm_max
     norm = float(np.linalg.norm(np.ravel(np.asarray(d["controller"].direct_gain()))))
     entry = {
         **extra,
@@ -461,9 +461,9 @@ def _entry(spec: TuneSpec, d: dict, extra: dict, q1: float | None = None) -> dic
         "controller": to_dict(d["controller"]),
         "synthesis": d.get("synthesis"),
         "gain_norm": norm,
-        "feasible": bool(d["ok"]) and (gmax is None or norm <= gmax),
     }
     c = spec.constraint
+    g = math.nan
     if c.robust:
         q = spec.q1 if q1 is None else q1
         alpha = np.asarray(robust_abscissae(d["controller"], d["model"], q, spec.plant.fidelity,
@@ -471,7 +471,7 @@ def _entry(spec: TuneSpec, d: dict, extra: dict, q1: float | None = None) -> dic
         g = (float(np.max(alpha)) + c.robust_decay) / c.robust_scale
         entry["robust"] = {"models": [list(m) for m in corner_scales(c.robust_mass_inertia)],
                            "max_real_eig": alpha.tolist(), "g": g}
-        entry["feasible"] = entry["feasible"] and g <= 0.0
+    entry["feasible"] = bool(c.admits(bool(d["ok"]), norm, g))
     if spec.plant.fidelity == "lag":
         entry["closed_loop"] = closed_loop_poles(spec, d["model"], d["controller"], q1)
     return entry

@@ -22,7 +22,9 @@ proven set recorded as ``certified``: ``kind = "layers"``, the set proven by lay
 beyond the certificate's; ``"band"`` (the default), the certificate's; ``lyapunov = "shaped"``,
 either for a quadratic ``V`` shaped by gradient to cover more of the box
 (:func:`shaped_certificate`; the equation's ``V`` when the shaped one's certificate is not
-proven, as ``certified.shaping`` says). :func:`run_volume` returns
+proven, as ``certified.shaping`` says); ``lyapunov = "union"``, the union of the equation's and
+the shaped ``V``'s sets (``certified.pieces``, each as above, and the union's share with its
+interval, :func:`~jaxacrobot.roa.volume.certified_union`). :func:`run_volume` returns
 ``volume.json``'s document (:mod:`jaxacrobot.roa.volume` for the estimator and its interval).
 """
 
@@ -43,8 +45,8 @@ from jaxacrobot.drivers.roa import (RoaSpec, design_document, layers_document, m
 from jaxacrobot.roa.certificate import certify
 from jaxacrobot.roa.shape import shape_lyapunov
 from jaxacrobot.roa.sweep import sweep
-from jaxacrobot.roa.volume import (SampleSet, SampleStore, VolumeBox, box_bounds, certified_set, velocity_slices,
-                                   volume)
+from jaxacrobot.roa.volume import (SampleSet, SampleStore, VolumeBox, box_bounds, certified_set, certified_union,
+                                   velocity_slices, volume)
 from jaxacrobot.sim.integrate import whole_steps
 from jaxacrobot.spec import FieldError, dump
 
@@ -162,6 +164,27 @@ def shaping_document(shaped, cert) -> dict:
                     "last level of its ladder that passed the validation); only the proofs decide what is certified"}
 
 
+def _proven_piece(spec: VolumeSpec, s, ref, name: str, base, proof_progress) -> tuple:
+    """``(name, proven, document)``: ``base``'s proven set as ``[proof] kind`` asks (its layers, or
+    the certificate itself) and its ``volume.json`` entry (``certified``'s fields)."""
+    opts = spec.volume
+    proven, layers = base, None
+    if spec.proof.kind == "layers":
+        proven = proven_layers(spec, s, ref, spec.proof.max_ratio, proof_progress, certificate=base)
+        layers = None if proven is base else proven  # the certificate: too many states for layers
+    cs = certified_set(proven, s.x_eq, opts.box, s.plant.state_names, seed=opts.seed)
+    return name, proven, {
+        "fraction": cs.fraction, "exact": cs.exact, "ci95": list(cs.ci95), "level": cs.level,
+        "proven_level": float(proven.proven_level), "center": cs.center.tolist(), "S": cs.S.tolist(),
+        "states": [s.plant.state_names[i] for i in cs.index],
+        "proof": "band" if layers is None else "layers",
+        "lyapunov": name,
+        "layers": None if layers is None else layers_document(layers),
+        "what": ("the certificate's proven invariant set inside the tolerance band (docs/certificate.md)"
+                 if layers is None else "the sublevel set proven by layers of decrease beyond the certificate's "
+                 "(roa.basin, docs/certificate.md)") + ", restricted to the box: every state in it is in the basin"}
+
+
 def run_volume(spec: VolumeSpec, *, progress=None, samples_dir=None, proof_progress=None) -> dict:
     """Estimate the experiment's basin volume; returns the ``volume.json`` document.
 
@@ -194,27 +217,24 @@ def run_volume(spec: VolumeSpec, *, progress=None, samples_dir=None, proof_progr
         slices = {"velocities_rad_s": list(v), "q1_offsets_deg": d1.tolist(), "q2_offsets_deg": d2.tolist(),
                   "converged": conv.astype(int).tolist(), "counts": conv.sum(axis=(2, 3)).tolist(),
                   "sweep_s": round(out.elapsed_s, 4)}
-    base, shaping = ref.certificate, None
-    if spec.proof.lyapunov == "shaped" and base is not None:
+    bases, shaping = [("equation", ref.certificate)], None
+    if spec.proof.lyapunov in ("shaped", "union") and ref.certificate is not None:
         shaped, cert = shaped_certificate(spec, s, ref)
         shaping = shaping_document(shaped, cert)
-        base = base if cert is None else cert
-    proven, layers = base, None
-    if spec.proof.kind == "layers" and base is not None:
-        proven = proven_layers(spec, s, ref, spec.proof.max_ratio, proof_progress, certificate=base)
-        layers = None if proven is base else proven  # the certificate: too many states for layers
-    cs = certified_set(proven, s.x_eq, opts.box, s.plant.state_names, seed=opts.seed)
-    certified = None if cs is None else {
-        "fraction": cs.fraction, "exact": cs.exact, "ci95": list(cs.ci95), "level": cs.level,
-        "proven_level": float(proven.proven_level), "center": cs.center.tolist(), "S": cs.S.tolist(),
-        "states": [s.plant.state_names[i] for i in cs.index],
-        "proof": "band" if layers is None else "layers",
-        "lyapunov": "shaped" if shaping is not None and shaping["proven"] else "equation",
-        "shaping": shaping,
-        "layers": None if layers is None else layers_document(layers),
-        "what": ("the certificate's proven invariant set inside the tolerance band (docs/certificate.md)"
-                 if layers is None else "the sublevel set proven by layers of decrease beyond the certificate's "
-                 "(roa.basin, docs/certificate.md)") + ", restricted to the box: every state in it is in the basin"}
+        if cert is not None:
+            bases = [("shaped", cert)] if spec.proof.lyapunov == "shaped" else bases + [("shaped", cert)]
+    pieces = [_proven_piece(spec, s, ref, name, base, proof_progress) for name, base in bases if base is not None]
+    certified = None
+    if spec.proof.lyapunov == "union" and pieces:
+        u = certified_union([p for _, p, _ in pieces], s.x_eq, opts.box, s.plant.state_names, seed=opts.seed)
+        docs = [{**doc, "share": share} for (_, _, doc), share in zip(pieces, u.shares)]
+        certified = {"fraction": u.fraction, "exact": u.exact, "ci95": list(u.ci95), "lyapunov": "union",
+                     "proof": docs[0]["proof"], "shaping": shaping, "states": docs[0]["states"], "pieces": docs,
+                     "what": "the union of the pieces' proven sets, restricted to the box: the sublevel set "
+                             "min_i V_i / c_i <= 1 (docs/certificate.md, 'A union of proven sets'); every state in "
+                             "it is in the basin; share: each piece's part of the box outside the pieces before it"}
+    elif pieces:
+        certified = {**pieces[0][2], "shaping": shaping}
     return {
         "name": spec.name,
         "fraction": est.fraction,

@@ -35,7 +35,7 @@ from jaxacrobot.spec import FieldError
 
 __all__ = ["VolumeBox", "VolumeResult", "Estimate", "rqmc_fraction", "t_interval", "volume", "box_bounds",
            "velocity_slices", "CertifiedSet", "certified_set", "SampleSet", "sample_box", "round_size", "SampleStore",
-           "proven_section"]
+           "proven_section", "CertifiedUnion", "certified_union"]
 
 #: the box's fields and the plant state each offsets, with the factor from the field's unit to the state's
 _AXES = (("q1_deg", 0, math.pi / 180.0), ("q2_deg", 1, math.pi / 180.0), ("q1dot_rad_s", 2, 1.0),
@@ -439,6 +439,81 @@ def certified_set(certificate, x_eq, box: VolumeBox, state_names, *, samples: in
     inside = lambda y: np.einsum("ij,jk,ik->i", y - center, S, y - center) <= c
     est = rqmc_fraction(inside, a, b, samples=samples // 16 * 16, replicates=16, seed=seed)
     return CertifiedSet(share * est.fraction, False, (share * est.ci95[0], share * est.ci95[1]), center, S, c, idx)
+
+
+class CertifiedUnion(NamedTuple):
+    """The union of several proven sets inside a box (:func:`certified_union`).
+
+    Every state of each set is in the basin, so every state of the union is: with the sets
+    ``E_i = {V_i <= c_i}`` the union is the sublevel set ``{W <= 1}`` of the piecewise-quadratic
+    ``W = min_i V_i / c_i``, and no run from it leaves it (a run stays in the ``E_i`` it starts
+    in: docs/certificate.md, "A union of proven sets").
+
+    Attributes:
+        fraction: the union's volume over the box's.
+        exact: True only for a single set with an exact share.
+        ci95: the interval (randomized QMC replicates of the sum of the pieces' shares).
+        pieces: the sets (:class:`CertifiedSet`), in the order given.
+        shares: (len(pieces),) each set's share of the box less what the sets before it hold.
+    """
+
+    fraction: float
+    exact: bool
+    ci95: tuple[float, float]
+    pieces: tuple
+    shares: tuple
+
+
+def certified_union(certificates, x_eq, box: VolumeBox, state_names, *, samples: int = 1 << 20,
+                    seed: int = 0, replicates: int = 16) -> CertifiedUnion | None:
+    """The union of the certificates' proven sets (each as :func:`certified_set` has it) in ``box``.
+
+    The union's share is the sum over the sets ``E_i`` of the share of ``E_i`` outside
+    ``E_1 .. E_{i-1}``, each estimated by randomized QMC (``samples`` points per set, in the part
+    of the box inside its ellipsoid's bounding box; replicates from ``seed + i``); the interval is
+    Student's over the replicates of that sum (the pieces' replicates are independent). None
+    entries (no certificate) are skipped; None when none is left.
+
+    Raises:
+        ValueError: ``samples`` not a multiple of ``replicates``.
+    """
+    sets = [certified_set(c, x_eq, box, state_names, samples=samples, seed=seed) for c in certificates
+            if c is not None]
+    if not sets:
+        return None
+    if len(sets) == 1:
+        one = sets[0]
+        return CertifiedUnion(one.fraction, one.exact, one.ci95, (one,), (one.fraction,))
+    _, lo, hi = box_bounds(box, state_names)
+    box_volume = float(np.prod(hi - lo))
+
+    def inside(cs, y):
+        r = y - cs.center
+        return np.einsum("bi,ij,bj->b", r, cs.S, r) <= cs.level
+
+    reps, shares = np.zeros(replicates), []
+    for i, cs in enumerate(sets):
+        if cs.level <= 0:
+            shares.append(0.0)
+            continue
+        half = np.sqrt(cs.level * np.diag(np.linalg.inv(cs.S)))
+        a, b = np.maximum(lo, cs.center - half), np.minimum(hi, cs.center + half)
+        if np.any(a >= b):
+            shares.append(0.0)
+            continue
+        def fresh(y, cs=cs, before=tuple(o for o in sets[:i] if o.level > 0)):
+            keep = inside(cs, y)
+            for o in before:
+                keep &= ~inside(o, y)
+            return keep
+
+        est = rqmc_fraction(fresh, a, b, samples=samples // replicates * replicates, replicates=replicates,
+                            seed=seed + i)
+        w = float(np.prod(b - a)) / box_volume
+        reps += w * np.asarray(est.replicate_fractions)
+        shares.append(w * est.fraction)
+    m, lo_ci, hi_ci = t_interval(reps)
+    return CertifiedUnion(float(np.sum(shares)), False, (lo_ci, hi_ci), tuple(sets), tuple(shares))
 
 
 class SampleSet:

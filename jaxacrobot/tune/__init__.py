@@ -4,6 +4,8 @@ optax loops, random search and exact verification (docs/tune.md).
 The experiment driver (``jaxacrobot tune CONFIG --out DIR``) is :mod:`jaxacrobot.drivers.tune`.
 """
 
+from jaxacrobot.tune.certified import CertifiedScores as CertifiedScores
+from jaxacrobot.tune.certified import certified_scores as certified_scores
 from jaxacrobot.tune.objective import Constraint as Constraint
 from jaxacrobot.tune.objective import Evaluation as Evaluation
 from jaxacrobot.tune.objective import Goal as Goal

@@ -37,7 +37,7 @@ from jaxacrobot.roa.population import tree_slice
 from jaxacrobot.roa.volume import box_bounds, certified_set
 from jaxacrobot.sim.integrate import rk4_step
 from jaxacrobot.tune.objective import Problem, constraint_values, realize, robust_margin
-from jaxacrobot.tune.verify import feasible_mask, realize_batch
+from jaxacrobot.tune.verify import feasible_batch
 
 __all__ = ["BRACKET", "MAX_PROOFS", "BALL_POINTS", "DECAY", "CertifiedScores", "certified_scores",
            "certificate_of", "band_surrogate", "surrogate_fn", "SurrogateFns"]
@@ -106,12 +106,9 @@ def certified_scores(problem: Problem, thetas, dt: float, tolerance_deg: float, 
     if problem.box is None:
         raise ValueError("problem: has no box (goal.kind = \"certified\" with a [volume] table)")
     t0 = time.perf_counter()
-    plants, ctrls, ok, norm, x_eq, values, violation, robust = realize_batch(problem, thetas)
+    rb, feasible = feasible_batch(problem, thetas)
+    plants, ctrls, ok, norm, x_eq, values, violation, robust = rb
     D = values.shape[0]
-    finite = np.array([all(np.all(np.isfinite(np.asarray(leaf[i]))) for leaf in jax.tree_util.tree_leaves(ctrls))
-                       for i in range(D)])
-    feasible = finite & feasible_mask(problem, ok, norm, robust)
-    x_eq = _set_points(problem, x_eq)
     names = make_plant(problem.parametrization.candidate.model, problem.fidelity).state_names
     t_synth = time.perf_counter() - t0
     frac, exact, level = np.full(D, np.nan), np.zeros(D, dtype=bool), np.full(D, np.nan)
@@ -127,16 +124,6 @@ def certified_scores(problem: Problem, thetas, dt: float, tolerance_deg: float, 
                            np.asarray(values), np.asarray(violation, dtype=float), np.asarray(robust, dtype=float),
                            {"synthesis": round(t_synth, 3), "certify": round(t1 - t0 - t_synth, 3),
                             "total": round(t1 - t0, 3)})
-
-
-def _set_points(problem: Problem, x_eq) -> np.ndarray:
-    """The candidates' set points; the start's, evaluated as the tuning driver does, when no model
-    field is tuned (as :func:`~jaxacrobot.tune.verify.exact_counts` has them)."""
-    x_eq = np.asarray(x_eq)
-    if any(v.path.startswith("model") for v in problem.parametrization.variables):
-        return x_eq
-    start = make_plant(problem.parametrization.candidate.model, problem.fidelity)
-    return np.broadcast_to(np.asarray(start.set_point(problem.q1)[0]), x_eq.shape)
 
 
 def _ball(k: int) -> np.ndarray:
@@ -179,7 +166,7 @@ def band_surrogate(plant, controller, x_eq, index, lo, hi, *, dt: float, toleran
     L = jnp.linalg.cholesky(S)
     # points of the section: y = sqrt(c) L^-T u, |u| <= 1
     Y = jnp.sqrt(c) * jax.scipy.linalg.solve_triangular(L.T, jnp.asarray(ball).T, lower=False).T
-    lo, hi = jnp.asarray(lo), jnp.asarray(hi)
+    lo, hi = jnp.asarray(lo, dtype=Y.dtype)[None, :], jnp.asarray(hi, dtype=Y.dtype)[None, :]
     w = SOFTNESS * (hi - lo)
     inside = jnp.prod(jax.nn.sigmoid((hi - Y) / w) * jax.nn.sigmoid((Y - lo) / w), axis=1)
     log_ball = (k / 2) * math.log(math.pi) - math.lgamma(k / 2 + 1)

@@ -134,6 +134,18 @@ class Constraint:
         """The torque limit (N m), ``inf`` for none."""
         return math.inf if self.torque_limit_Nm is None else float(self.torque_limit_Nm)
 
+    def admits(self, ok, gain_norm, robust) -> np.ndarray:
+        """Which designs meet the constraint (numpy, elementwise): ``ok`` (synthesis and candidate
+        checks), a finite ``gain_norm`` within the gain bound, and the robust-stability
+        constraint's ``g`` (``robust``, NaN fails) ``<= 0`` when there is one."""
+        norm = np.asarray(gain_norm, dtype=float)
+        keep = np.asarray(ok, dtype=bool) & np.isfinite(norm)
+        if self.gain_norm_max is not None:
+            keep = keep & (norm <= self.gain_norm_max)
+        if self.robust:
+            keep = keep & (np.asarray(robust, dtype=float) <= 0.0)  # False on NaN
+        return keep
+
     def plant(self, plant, smooth: bool) -> Saturated:
         """``plant`` behind this constraint's torque limit (and force limit): smooth (surrogate)
         or hard (exact)."""
@@ -169,7 +181,8 @@ class Goal:
 
     def __post_init__(self):
         if self.kind not in ("count", "volume", "certified", "minimize"):
-            raise FieldError("Goal", "kind", f"expected 'count', 'volume', 'certified' or 'minimize', got {self.kind!r}")
+            raise FieldError("Goal", "kind",
+                             f"expected 'count', 'volume', 'certified' or 'minimize', got {self.kind!r}")
         sp = self.set_points_deg
         if sp is not None:
             if self.kind != "count":

@@ -13,17 +13,14 @@ time: a ``jit(vmap(hinfsyn))`` over many plants can hang XLA's CPU runtime (docs
 from __future__ import annotations
 
 import dataclasses
-import functools
 import time
 from typing import Callable
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from jaxacrobot.tune.objective import Problem, constraint_names, realize, robust_margin
+from jaxacrobot.tune.objective import Problem, constraint_names
 from jaxacrobot.tune.optimize import _row, evaluate_fn, select_best, theta_of_row
-from jaxacrobot.tune.verify import feasible_mask
+from jaxacrobot.tune.verify import _realize_fn, feasible_mask
 
 __all__ = ["SearchResult", "random_search"]
 
@@ -37,21 +34,6 @@ class SearchResult:
     best: int | None
     theta_best: tuple | None
     draws: int
-
-
-@functools.lru_cache(maxsize=16)
-def _synthesis_fn(problem: Problem) -> Callable:
-    """Jitted ``theta -> (||K||_2, ok, robust g)``: the feasibility check before a simulation."""
-
-    @jax.jit
-    def synth(theta):
-        r = realize(problem, problem.parametrization.candidate_at(theta))
-        K = jnp.ravel(r.controller.direct_gain())
-        robust = (robust_margin(problem, r.plant.model, r.controller) if problem.constraint.robust
-                  else jnp.asarray(jnp.nan))
-        return jnp.sqrt(jnp.sum(K * K)), r.ok, robust
-
-    return synth
 
 
 def random_search(
@@ -82,7 +64,7 @@ def random_search(
     # an evaluation), so H-infinity designs simulate every draw: a failed synthesis counts as
     # a simulation and is never selected (ok False)
     precheck = not problem.hinf
-    synth = _synthesis_fn(problem) if precheck else None
+    synth = _realize_fn(problem, False) if precheck else None  # the exact counts' realization
     ev_fn = evaluate_fn(problem)
     lam = np.zeros(len(cnames))  # numpy inputs throughout: one compile-cache entry (see optimize)
     rows, draws = [], 0
@@ -91,7 +73,7 @@ def random_search(
         draws += 1
         theta = tuple(np.asarray(rng.uniform(*b), dtype=np.float64) for b in box)
         if precheck:
-            norm, ok, robust = synth(theta)
+            _, _, ok, norm, _, _, _, robust = synth(np.asarray(theta))
             if not feasible_mask(problem, np.asarray([ok]), np.asarray([norm]), np.asarray([robust]))[0]:
                 continue
         t0 = time.perf_counter()

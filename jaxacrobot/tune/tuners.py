@@ -42,6 +42,13 @@ afterwards. Methods:
 * ``recommended_no_gradient``: the ablation: the same run with every ascent direction replaced
   by a random unit direction (no gradient computed or compiled), screening included.
 
+Under ``goal.kind = "certified"`` (:mod:`jaxacrobot.tune.certified`) the exact score is the
+certified share of the box (one proof per feasible candidate), and three methods differ:
+``gradient`` is Adam on the band surrogate (:func:`_band_ascent`, chosen on the surrogate);
+``recommended`` runs that ascent for at most :data:`BAND_FRACTION` of the budget, certifies
+its best iterate and runs CMA-ES on exact scores from there; its ablation replaces the ascent by
+the surrogate at uniform draws (:func:`_band_draws`).
+
 Honest accounting: each run's ``wall_s`` includes every compilation (``compile_s`` reports
 their share: JAX's trace, lowering and XLA compile events), every synthesis of an infeasible
 candidate, every gradient and every exact count used to choose. A method starts an evaluation
@@ -51,6 +58,7 @@ training grid (surrogate evaluations, with or without gradient, and exact counts
 candidates).
 
 The exact score a method maximizes: the count of the training grid (``goal.kind = "count"``);
+the proven set's share of the box (``"certified"``);
 for ``goal.kind = "minimize"`` ``1 + (hi - v) / (hi - lo)`` for a design that covers the
 coverage (the smaller the variable the better) and ``count / needed`` for one that does not.
 An infeasible candidate scores ``-(1 + excess)`` (the gain bound's relative excess plus the
@@ -86,7 +94,7 @@ from jaxacrobot.tune.verify import ExactCounts, constraint_excess, exact_counts,
 
 __all__ = ["METHODS", "STOCHASTIC", "ExactSetting", "Budget", "TunerResult", "run_method", "exact_scores",
            "POPULATION", "GLOBAL_FRACTION", "STARTS", "STEPS", "SCREEN_GENERATIONS", "SCREEN_COST", "VERIFY",
-           "compile_seconds", "cold_start", "goal_direction", "popsize", "surrogate_scores"]
+           "compile_seconds", "cold_start", "goal_direction", "popsize", "surrogate_scores", "BAND_FRACTION"]
 
 METHODS = ("recommended", "gradient", "random", "cmaes", "nelder_mead", "recommended_no_gradient")
 #: methods that draw random numbers (run with several seeds)
@@ -799,8 +807,8 @@ def run_method(problem: Problem, method: str, *, budget_s: float, seed: int, exa
     chosen_by = "exact certified share" if certified else "exact training count"
     if method == "gradient" and certified:
         info = _band_ascent(run, optimizer, budget.seconds)
-        theta = None if info["theta"] is None else tuple(float(v) for v in info.pop("theta"))
-        info.pop("theta", None)
+        th = info.pop("theta")
+        theta = None if th is None else tuple(float(v) for v in th)
         score, chosen_by = info["share"], "surrogate band share"
     elif method == "gradient":
         theta, score, info = _gradient(run, optimizer)

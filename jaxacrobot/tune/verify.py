@@ -36,7 +36,7 @@ from jaxacrobot.roa.sweep import DEFAULT_DT, Criteria, sweep
 from jaxacrobot.tune.objective import Problem, realize, robust_margin
 
 __all__ = ["exact_count", "full_grid", "ExactCounts", "exact_counts", "realize_batch", "RealizedBatch",
-           "feasible_mask", "constraint_excess"]
+           "feasible_mask", "feasible_batch", "constraint_excess"]
 
 
 def full_grid(step_deg: float, span_deg: float = 180.0, q2_span_deg: float | None = None) -> GridSpec:
@@ -169,15 +169,8 @@ def _realize_fn(problem: Problem, batched: bool) -> Callable:
 
 def feasible_mask(problem: Problem, ok, gain_norm, robust) -> np.ndarray:
     """(D,) bool: synthesis succeeded and candidate checks passed (``ok``), finite gain, gain
-    bound met, robust-stability constraint met."""
-    gmax = problem.constraint.gain_norm_max
-    norm = np.asarray(gain_norm, dtype=float)
-    keep = np.asarray(ok, dtype=bool) & np.isfinite(norm)
-    if gmax is not None:
-        keep &= norm <= gmax
-    if problem.constraint.robust:
-        keep &= np.asarray(robust, dtype=float) <= 0.0  # False on NaN
-    return keep
+    bound met, robust-stability constraint met (:meth:`~jaxacrobot.tune.objective.Constraint.admits`)."""
+    return problem.constraint.admits(ok, gain_norm, robust)
 
 
 def constraint_excess(problem: Problem, ok, gain_norm, robust, violation=None) -> np.ndarray:
@@ -224,8 +217,23 @@ def realize_batch(problem: Problem, thetas) -> RealizedBatch:
     return RealizedBatch(*jax.tree_util.tree_map(np.asarray, _realize_fn(problem, True)(thetas)))
 
 
+def feasible_batch(problem: Problem, thetas) -> tuple[RealizedBatch, np.ndarray]:
+    """``(realized, feasible)``: :func:`realize_batch` of the candidates and which are feasible
+    (a finite controller and :func:`feasible_mask`). When no model field is tuned, every
+    candidate's ``x_eq`` is the start's set point, evaluated as the tuning driver evaluates it."""
+    rb = realize_batch(problem, thetas)
+    D = rb.values.shape[0]
+    leaves = jax.tree_util.tree_leaves(rb.controllers)
+    finite = np.array([all(np.all(np.isfinite(np.asarray(leaf[i]))) for leaf in leaves) for i in range(D)])
+    feasible = finite & feasible_mask(problem, rb.ok, rb.gain_norm, rb.robust)
+    if not any(v.path.startswith("model") for v in problem.parametrization.variables):
+        start = make_plant(problem.parametrization.candidate.model, problem.fidelity)
+        rb = rb._replace(x_eq=np.broadcast_to(np.asarray(start.set_point(problem.q1)[0]), np.shape(rb.x_eq)))
+    return rb, feasible
+
+
 def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = Criteria(), dt: float = DEFAULT_DT,
-                 *, early_retirement: bool = True, devices: int | None = None, _require=None) -> ExactCounts:
+                 *, early_retirement: bool = True, devices: int | None = None, _realized=None) -> ExactCounts:
     """Exact ROA counts of a batch of candidates in one sharded sweep.
 
     Args:
@@ -250,17 +258,11 @@ def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = 
     if len(problem.parts) > 1:
         return _summed_counts(problem, thetas, grid, criteria, dt, early_retirement, devices)
     t0 = time.perf_counter()
-    plants, ctrls, ok, norm, x_eq, values, violation, robust = realize_batch(problem, thetas)
+    # _realized: (RealizedBatch, feasible) of these candidates, computed already (a part of a
+    # problem of several set points, feasible only where every part is)
+    rb, feasible = feasible_batch(problem, thetas) if _realized is None else _realized
+    plants, ctrls, ok, norm, x_eq, values, violation, robust = rb
     D = values.shape[0]
-    finite = np.array([all(np.all(np.isfinite(np.asarray(leaf[i]))) for leaf in jax.tree_util.tree_leaves(ctrls))
-                       for i in range(D)])
-    feasible = finite & feasible_mask(problem, ok, norm, robust)
-    if _require is not None:
-        feasible &= np.asarray(_require, dtype=bool)
-    if not any(v.path.startswith("model") for v in problem.parametrization.variables):
-        # the start's set point, evaluated as the tuning driver evaluates it
-        start = make_plant(problem.parametrization.candidate.model, problem.fidelity)
-        x_eq = np.broadcast_to(np.asarray(start.set_point(problem.q1)[0]), x_eq.shape)
     shape = grid.shape
     # stand-ins for infeasible candidates (never simulated): a feasible one's parameters and
     # set point, so that no non-finite value enters the program
@@ -304,13 +306,15 @@ def _largest(results, name: str) -> np.ndarray:
 def _summed_counts(problem: Problem, thetas, grid, criteria, dt, early_retirement, devices) -> ExactCounts:
     """:func:`exact_counts` of a problem of several set points: each part's, summed."""
     t0 = time.perf_counter()
-    rb = realize_batch(problem, thetas)
-    need = feasible_mask(problem, rb.ok, rb.gain_norm, rb.robust)
+    realized = [feasible_batch(part, thetas) for part in problem.parts]  # each part realized once
+    need = np.all(np.stack([f for _, f in realized]), axis=0)
+    t_realize = time.perf_counter() - t0
     res = [exact_counts(part, thetas, grid, criteria, dt, early_retirement=early_retirement, devices=devices,
-                        _require=need) for part in problem.parts]
+                        _realized=(rb, need.copy())) for part, (rb, _) in zip(problem.parts, realized)]
     feasible = np.all(np.stack([r.feasible for r in res]), axis=0)
     count = np.where(feasible, np.sum(np.stack([r.count for r in res]), axis=0), -1)
     timing = {k: round(sum(r.timing_s[k] for r in res), 3) for k in ("synthesis", "certify", "sweep")}
+    timing["synthesis"] = round(timing["synthesis"] + t_realize, 3)
     timing["total"] = round(time.perf_counter() - t0, 3)
     return ExactCounts(count.astype(int), feasible, np.all(np.stack([r.ok for r in res]), axis=0),
                        _largest(res, "gain_norm"),
