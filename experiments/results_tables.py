@@ -342,7 +342,7 @@ def tuners(r: Lookup) -> str:
                     continue
                 med = statistics.median(vals)
                 r._add(f"{name} {m} certified share median of {len(vals)}", command, med, 1.0, rel)
-                cell = f"{med:.4g}" if len(vals) == 1 else f"{med:.4g} [{min(vals):.4g}–{max(vals):.4g}]"
+                cell = f"{med:.3e}" if len(vals) == 1 else f"{med:.3e} [{min(vals):.3e}–{max(vals):.3e}]"
                 cells.append(f"**{cell}**" if m == prob.get("recommended") else cell)
             rows.append(f"| `{name}` ({prob['dims']}) | certified share of the box | " + " | ".join(cells) + " |")
         for grid in sorted(totals, key=lambda g: -float(g.removesuffix("deg"))):
