@@ -219,3 +219,42 @@ def test_cli_full_run_refused_and_method_run(tmp_path):
         assert e["feasible"] and 0 < e["fraction"] <= e["band_bound"] * (1 + 1e-9)
     assert doc["method"]["selection_score"] == pytest.approx(doc["certified"]["reported"]["fraction"], rel=1e-9)
     assert "certified share" in run.stdout
+
+
+def test_robot_lag_loop_surrogate_against_the_certificate(tmp_path):
+    """The 5-state torque-lag robot at 45 deg (volume_robot's box, whose tau2 side cuts the set):
+    the surrogate's P is the certificate's, and its share of the box is certified_set's (5 %)."""
+    import jax.numpy as jnp
+
+    from jaxacrobot.drivers.tune import TuneSpec, build_problem
+    from jaxacrobot.model.plant import make_plant
+    from jaxacrobot.roa.population import tree_slice
+    from jaxacrobot.tune.certified import _ball, band_surrogate, certificate_of, certified_scores
+    from jaxacrobot.tune.verify import feasible_batch
+
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text('[model]\npreset = "robot"\n[setpoint]\nq1_deg = 45.0\n[plant]\nfidelity = "lag"\n'
+                   '[controller]\nkind = "lqr"\nQ = [15.0, 15.0, 1.0, 1.0, 1.0]\nR = 0.1\n'
+                   '[[variable]]\npath = "controller.R"\nscale = "log"\n[goal]\nkind = "certified"\n'
+                   '[volume]\ntraining_samples = 16\nq1_deg = [-60.0, 60.0]\nq2_deg = [-90.0, 90.0]\n'
+                   'q1dot_rad_s = [-2.0, 2.0]\nq2dot_rad_s = [-2.0, 2.0]\ntau2_Nm = [-1.0, 1.0]\n')
+    spec = load_toml(TuneSpec, cfg)
+    problem = build_problem(spec)
+    th = np.asarray(problem.parametrization.init(), dtype=np.float64)[None]
+    rb, feasible = feasible_batch(problem, th)
+    assert feasible[0]
+    names = make_plant(problem.parametrization.candidate.model, "lag").state_names
+    idx, lo, hi = box_bounds(problem.box, names)
+    plant, ctrl = tree_slice(rb.plants, 0), tree_slice(rb.controllers, 0)
+    log_share, c_band, P = band_surrogate(plant, ctrl, jnp.asarray(rb.x_eq[0]), idx, lo, hi, dt=DT,
+                                          tolerance_deg=5.0, ball=_ball(len(idx)))
+    cert = certificate_of(plant, ctrl, rb.x_eq[0], dt=DT, tolerance_deg=5.0)
+    np.testing.assert_allclose(np.asarray(P), cert.P, rtol=1e-7)
+    assert cert.proven_level <= float(c_band) * (1 + 1e-9)
+    ref = certified_set(cert._replace(proven_level=float(c_band)), rb.x_eq[0], problem.box, names)
+    assert not ref.exact  # the box cuts the set (tau2)
+    np.testing.assert_allclose(math.exp(float(log_share)), ref.fraction, rtol=0.05)
+    # the tuners' score is the volume run's share of the proven set
+    sc = certified_scores(problem, th, DT, 5.0)
+    own = certified_set(cert, rb.x_eq[0], problem.box, names)
+    assert sc.fraction[0] == pytest.approx(own.fraction, rel=1e-12) and sc.level[0] == cert.proven_level

@@ -14,8 +14,9 @@ same construction in pure JAX up to the proof: the step map's Jacobian at the eq
 Lyapunov equation (a Kronecker solve), and the ellipsoid at the tolerance band's level
 ``c_band = tol^2 / (P^-1)_11``, the largest level the proof can accept; its share of the box is
 the ellipsoid's volume times the share of its points inside the box (fixed points of the unit
-ball, a sigmoid at the box's faces). It bounds the score from above: the proof accepts
-``c_band`` or a smaller level, which the surrogate does not see.
+ball, a sigmoid at the box's faces). Where the set lies inside the box it bounds the score
+from above: the proof accepts ``c_band`` or a smaller level, which the surrogate does not see;
+where the box cuts the set both shares are estimates (the surrogate's within a few percent).
 """
 
 from __future__ import annotations
@@ -88,7 +89,7 @@ def certificate_of(plant, controller, x_eq, *, dt: float, tolerance_deg: float):
                    max_proofs=MAX_PROOFS)
 
 
-def certified_scores(problem: Problem, thetas, dt: float, tolerance_deg: float, *, samples: int = 1 << 16,
+def certified_scores(problem: Problem, thetas, dt: float, tolerance_deg: float, *, samples: int = 1 << 20,
                      seed: int = 0) -> CertifiedScores:
     """The certified set of each candidate (``theta`` rows) and its share of ``problem.box``.
 
@@ -97,7 +98,8 @@ def certified_scores(problem: Problem, thetas, dt: float, tolerance_deg: float, 
         thetas: (D, n_variables) unconstrained coordinates.
         dt: the sweep's RK4 step (s): the step map the certificate is proven for.
         tolerance_deg: the convergence tolerance on q1 (deg): the band the set must stay in.
-        samples: randomized QMC points of the share where the set leaves the box.
+        samples: randomized QMC points of the share where the set leaves the box (the default:
+            a volume run's, so that a design scores what ``jaxacrobot volume`` records for it).
         seed: their seed.
 
     Raises:
