@@ -64,12 +64,15 @@ def source_hash() -> str:
 
 def environment_key(xla_flags: str) -> dict:
     """What the arithmetic of this code on this machine depends on, beside its inputs."""
+    import importlib.metadata
+
     import jax
     import jaxlib
-    import scipy
 
+    # scipy's version from its metadata: importing scipy costs a map that loads its results a
+    # quarter of a second, and such a command needs nothing else of it
     return {"source": source_hash(), "jax": jax.__version__, "jaxlib": jaxlib.__version__, "numpy": np.__version__,
-            "scipy": scipy.__version__, "xla_flags": xla_flags, "machine": platform.machine(),
+            "scipy": importlib.metadata.version("scipy"), "xla_flags": xla_flags, "machine": platform.machine(),
             "processor": platform.processor(), "cores": os.cpu_count(),
             "blas_threads": {k: os.environ.get(k) for k in BLAS_THREAD_VARIABLES}}
 
