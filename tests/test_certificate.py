@@ -526,8 +526,8 @@ def test_the_screen_withdraws_a_wrong_proof(loops, monkeypatch):
     plant, c, x_eq, dt = loops("spong")
     real = certificate_module._search
 
-    def forged(program, P, xi_eq, frame, c_band, q1_star, tol, max_proofs):
-        best, failed = real(program, P, xi_eq, frame, c_band, q1_star, tol, max_proofs)
+    def forged(program, P, xi_eq, frame, c_band, q1_star, tol, max_proofs, bracket=1.3):
+        best, failed = real(program, P, xi_eq, frame, c_band, q1_star, tol, max_proofs, bracket)
         return best._replace(level=1e3 * best.level), failed
 
     monkeypatch.setattr(certificate_module, "_search", forged)
