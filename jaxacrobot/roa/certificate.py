@@ -46,7 +46,7 @@ from jaxacrobot.roa import interval as iv
 from jaxacrobot.roa import proof
 from jaxacrobot.roa.sweep import _DEFAULT_SLOTS, step_batch
 
-__all__ = ["Certificate", "certify", "lyapunov_matrix"]
+__all__ = ["Certificate", "certify", "lyapunov_matrix", "DECAY"]
 
 
 class Certificate(NamedTuple):
@@ -100,7 +100,11 @@ def _probe(lanes):
     return jax.jit(probe)
 
 
-def lyapunov_matrix(A_d, dt: float, decay: float = 0.5):
+#: the share of the slowest mode's decay rate built into ``P`` by default (:func:`lyapunov_matrix`)
+DECAY = 0.5
+
+
+def lyapunov_matrix(A_d, dt: float, decay: float = DECAY):
     """``P`` with ``(e^{g dt} A_d)^T P (e^{g dt} A_d) - P = -dt I`` (``g = decay * alpha``), or None.
 
     ``alpha`` is the slowest mode's decay rate ``-max Re log(eig(A_d)) / dt``. Then
@@ -216,7 +220,7 @@ def certify(
     seed: int = 0,
     xi_eq=None,
     q1_star: float | None = None,
-    decay: float = 0.5,
+    decay: float = DECAY,
     max_proofs: int = 8,
     P=None,
     bracket: float = 1.3,

@@ -431,14 +431,24 @@ def certified_set(certificate, x_eq, box: VolumeBox, state_names, *, samples: in
         vol = ball * c ** (k / 2) / math.sqrt(float(np.linalg.det(S)))
         f = vol / box_volume
         return CertifiedSet(f, True, (f, f), center, S, c, idx)
-    # sample only where the ellipsoid can be: the box cut to the ellipsoid's bounding box
-    a, b = np.maximum(lo, center - half), np.minimum(hi, center + half)
-    if np.any(a >= b):
+    cut = _cut_box(center, S, c, lo, hi)
+    if cut is None:
         return CertifiedSet(0.0, True, (0.0, 0.0), center, S, c, idx)
+    a, b = cut
     share = float(np.prod(b - a)) / box_volume
     inside = lambda y: np.einsum("ij,jk,ik->i", y - center, S, y - center) <= c
     est = rqmc_fraction(inside, a, b, samples=samples // 16 * 16, replicates=16, seed=seed)
     return CertifiedSet(share * est.fraction, False, (share * est.ci95[0], share * est.ci95[1]), center, S, c, idx)
+
+
+def _cut_box(center, S, c: float, lo, hi):
+    """``(a, b)``: the box ``[lo, hi]`` cut to the bounding box of ``(y - center)^T S (y - center)
+    <= c``, where sampling can find the ellipsoid; None when they do not meet (or ``c <= 0``)."""
+    if c <= 0:
+        return None
+    half = np.sqrt(c * np.diag(np.linalg.inv(S)))
+    a, b = np.maximum(lo, center - half), np.minimum(hi, center + half)
+    return None if np.any(a >= b) else (a, b)
 
 
 class CertifiedUnion(NamedTuple):
@@ -452,15 +462,13 @@ class CertifiedUnion(NamedTuple):
     Attributes:
         fraction: the union's volume over the box's.
         exact: True only for a single set with an exact share.
-        ci95: the interval (randomized QMC replicates of the sum of the pieces' shares).
-        pieces: the sets (:class:`CertifiedSet`), in the order given.
-        shares: (len(pieces),) each set's share of the box less what the sets before it hold.
+        ci95: the interval (randomized QMC replicates of the sum of the sets' shares).
+        shares: each set's share of the box less what the sets before it hold, in the order given.
     """
 
     fraction: float
     exact: bool
     ci95: tuple[float, float]
-    pieces: tuple
     shares: tuple
 
 
@@ -471,38 +479,38 @@ def certified_union(certificates, x_eq, box: VolumeBox, state_names, *, samples:
     The union's share is the sum over the sets ``E_i`` of the share of ``E_i`` outside
     ``E_1 .. E_{i-1}``, each estimated by randomized QMC (``samples`` points per set, in the part
     of the box inside its ellipsoid's bounding box; replicates from ``seed + i``); the interval is
-    Student's over the replicates of that sum (the pieces' replicates are independent). None
-    entries (no certificate) are skipped; None when none is left.
+    Student's over the replicates of that sum (the sets' replicates are independent). A single
+    set is :func:`certified_set`'s. None entries (no certificate) are skipped; None when none is
+    left.
 
     Raises:
         ValueError: ``samples`` not a multiple of ``replicates``.
     """
-    sets = [certified_set(c, x_eq, box, state_names, samples=samples, seed=seed) for c in certificates
-            if c is not None]
-    if not sets:
+    certificates = [c for c in certificates if c is not None]
+    if not certificates:
         return None
-    if len(sets) == 1:
-        one = sets[0]
-        return CertifiedUnion(one.fraction, one.exact, one.ci95, (one,), (one.fraction,))
-    _, lo, hi = box_bounds(box, state_names)
+    if len(certificates) == 1:
+        one = certified_set(certificates[0], x_eq, box, state_names, samples=samples, seed=seed)
+        return CertifiedUnion(one.fraction, one.exact, one.ci95, (one.fraction,))
+    idx, lo, hi = box_bounds(box, state_names)
     box_volume = float(np.prod(hi - lo))
+    sections = [proven_section(c, x_eq, idx) for c in certificates]  # (center, S, level) of each set
 
-    def inside(cs, y):
-        r = y - cs.center
-        return np.einsum("bi,ij,bj->b", r, cs.S, r) <= cs.level
+    def inside(section, y):
+        center, S, c = section
+        r = y - center
+        return np.einsum("bi,ij,bj->b", r, S, r) <= c
 
     reps, shares = np.zeros(replicates), []
-    for i, cs in enumerate(sets):
-        if cs.level <= 0:
+    for i, sec in enumerate(sections):
+        cut = _cut_box(*sec, lo, hi)
+        if cut is None:
             shares.append(0.0)
             continue
-        half = np.sqrt(cs.level * np.diag(np.linalg.inv(cs.S)))
-        a, b = np.maximum(lo, cs.center - half), np.minimum(hi, cs.center + half)
-        if np.any(a >= b):
-            shares.append(0.0)
-            continue
-        def fresh(y, cs=cs, before=tuple(o for o in sets[:i] if o.level > 0)):
-            keep = inside(cs, y)
+        a, b = cut
+
+        def fresh(y, sec=sec, before=tuple(o for o in sections[:i] if o[2] > 0)):
+            keep = inside(sec, y)
             for o in before:
                 keep &= ~inside(o, y)
             return keep
@@ -513,7 +521,7 @@ def certified_union(certificates, x_eq, box: VolumeBox, state_names, *, samples:
         reps += w * np.asarray(est.replicate_fractions)
         shares.append(w * est.fraction)
     m, lo_ci, hi_ci = t_interval(reps)
-    return CertifiedUnion(float(np.sum(shares)), False, (lo_ci, hi_ci), tuple(sets), tuple(shares))
+    return CertifiedUnion(float(np.sum(shares)), False, (lo_ci, hi_ci), tuple(shares))
 
 
 class SampleSet:

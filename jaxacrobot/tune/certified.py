@@ -33,14 +33,14 @@ from scipy.stats import qmc
 
 from jaxacrobot.control.controllers import closed_loop
 from jaxacrobot.model.plant import make_plant
-from jaxacrobot.roa.certificate import certify
+from jaxacrobot.roa.certificate import DECAY, certify
 from jaxacrobot.roa.population import tree_slice
 from jaxacrobot.roa.volume import box_bounds, certified_set
 from jaxacrobot.sim.integrate import rk4_step
-from jaxacrobot.tune.objective import Problem, constraint_values, realize, robust_margin
+from jaxacrobot.tune.objective import Problem, constraint_values, direct_gain_norm, realize, robust_margin
 from jaxacrobot.tune.verify import feasible_batch
 
-__all__ = ["BRACKET", "MAX_PROOFS", "BALL_POINTS", "DECAY", "CertifiedScores", "certified_scores",
+__all__ = ["BRACKET", "MAX_PROOFS", "BALL_POINTS", "CertifiedScores", "certified_scores",
            "certificate_of", "band_surrogate", "surrogate_fn", "SurrogateFns"]
 
 #: the goal's level search stops once the least failed level is within this factor of the best
@@ -50,8 +50,6 @@ BRACKET = 1.05
 MAX_PROOFS = 16
 #: points of the unit ball the surrogate's box share averages over (scrambled Sobol', seed 0)
 BALL_POINTS = 512
-#: the certificate's decay margin (:func:`jaxacrobot.roa.certificate.lyapunov_matrix`'s default)
-DECAY = 0.5
 #: the surrogate's sigmoid width at the box's faces, a share of each side
 SOFTNESS = 0.01
 
@@ -207,9 +205,8 @@ def surrogate_fn(problem: Problem, dt: float, tolerance_deg: float) -> Surrogate
         x_eq = r.plant.set_point(problem.q1)[0]
         log_share, _, _ = band_surrogate(plant, r.controller, x_eq, idx, lo, hi, dt=dt, tolerance_deg=tolerance_deg,
                                          ball=ball)
-        K = jnp.ravel(r.controller.direct_gain())
         robust = robust_margin(problem, r.plant.model, r.controller) if problem.constraint.robust else None
-        g = constraint_values(problem, jnp.sqrt(jnp.sum(K * K)), robust, r.info.get("validity"))
+        g = constraint_values(problem, direct_gain_norm(r.controller), robust, r.info.get("validity"))
         return log_share, g, r.ok
 
     def loss(th):

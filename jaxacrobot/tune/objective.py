@@ -64,7 +64,7 @@ from jaxacrobot.tune.variables import Parametrization
 
 __all__ = ["Constraint", "Goal", "HinfSynthesisOptions", "Problem", "Evaluation", "Realized", "realize",
            "Surrogate", "surrogate", "evaluate", "constraint_names", "al_update", "sharded_margins", "validity", "grid_shift",
-           "robust_margin", "constraint_values"]
+           "robust_margin", "constraint_values", "direct_gain_norm"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -500,6 +500,13 @@ def constraint_names(problem: Problem) -> tuple[str, ...]:
     return tuple(names)
 
 
+def direct_gain_norm(controller) -> Array:
+    """``||K||_2`` of the controller's direct gain (its entries' root sum of squares): what the
+    gain bound ``gain_norm_max`` limits."""
+    K = jnp.ravel(controller.direct_gain())
+    return jnp.sqrt(jnp.sum(K * K))
+
+
 def constraint_values(problem: Problem, gain_norm, robust=None, validity=None, soft=None) -> Array:
     """``g`` (:func:`constraint_names` order, ``<= 0`` feasible): the gain bound's ``|K| / max - 1``,
     the robust-stability constraint's ``robust``, ``goal.coverage - soft`` of a minimized variable,
@@ -594,9 +601,8 @@ def surrogate(problem: Problem, candidate, temperature) -> Surrogate:
         r = realize(part, candidate)
         plant = part.constraint.plant(r.plant, smooth=True)
         m = sharded_margins(part, plant, r.controller, temperature, grid_shift(part, r.plant))
-        K = jnp.ravel(r.controller.direct_gain())
         robust = robust_margin(part, r.plant.model, r.controller) if part.constraint.robust else None
-        outs.append(Surrogate(m, jnp.sqrt(jnp.sum(K * K)), robust, r.info.get("validity"), r.ok))
+        outs.append(Surrogate(m, direct_gain_norm(r.controller), robust, r.info.get("validity"), r.ok))
     if len(outs) == 1:
         return outs[0]
     worst = lambda xs: None if xs[0] is None else jnp.max(jnp.stack(xs), axis=0)

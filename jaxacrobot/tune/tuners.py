@@ -813,10 +813,6 @@ def run_method(problem: Problem, method: str, *, budget_s: float, seed: int, exa
     elif method == "gradient":
         theta, score, info = _gradient(run, optimizer)
         chosen_by = "surrogate hard count"
-    elif certified and method in ("recommended", "recommended_no_gradient"):
-        info = _recommended_certified(run, seed, optimizer, gradient=method == "recommended")
-        theta = None if run.best_theta is None or run.best_score < 0 else tuple(float(v) for v in run.best_theta)
-        score = None if theta is None else run.best_score
     else:
         if method == "random":
             info = _random(run, seed)
@@ -824,6 +820,8 @@ def run_method(problem: Problem, method: str, *, budget_s: float, seed: int, exa
             info = _cma(run, seed, budget.seconds)
         elif method == "nelder_mead":
             info = _nelder_mead(run, seed)
+        elif certified:
+            info = _recommended_certified(run, seed, optimizer, gradient=method == "recommended")
         else:
             info = _recommended(run, seed, gradient=method == "recommended")
         theta = None if run.best_theta is None or run.best_score < 0 else tuple(float(v) for v in run.best_theta)

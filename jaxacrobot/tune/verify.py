@@ -33,7 +33,7 @@ from jaxacrobot.roa.fragile import count_range, fragile_cells
 from jaxacrobot.roa.grid import GridSpec, make_grid
 from jaxacrobot.roa.population import compile_designs_ahead, stack_trees, sweep_designs, tree_slice
 from jaxacrobot.roa.sweep import DEFAULT_DT, Criteria, sweep
-from jaxacrobot.tune.objective import Problem, realize, robust_margin
+from jaxacrobot.tune.objective import Problem, direct_gain_norm, realize, robust_margin
 
 __all__ = ["exact_count", "full_grid", "ExactCounts", "exact_counts", "realize_batch", "RealizedBatch",
            "feasible_mask", "feasible_batch", "constraint_excess"]
@@ -152,7 +152,6 @@ def _realize_fn(problem: Problem, batched: bool) -> Callable:
         theta = tuple(th[i] for i in range(len(par.variables)))
         r = realize(problem, par.candidate_at(theta))
         plant = problem.constraint.plant(r.plant, smooth=False)
-        K = jnp.ravel(r.controller.direct_gain())
         x_eq = r.plant.set_point(problem.q1)[0]
         values = jnp.stack([jnp.asarray(v, dtype=th.dtype) for v in par.values(theta)])
         g = r.info.get("validity")
@@ -162,7 +161,7 @@ def _realize_fn(problem: Problem, batched: bool) -> Callable:
                      else jnp.asarray(-1.0, dtype=th.dtype))
         robust = (robust_margin(problem, r.plant.model, r.controller) if problem.constraint.robust
                   else jnp.asarray(jnp.nan, dtype=th.dtype))
-        return plant, r.controller, r.ok, jnp.sqrt(jnp.sum(K * K)), x_eq, values, violation, robust
+        return plant, r.controller, r.ok, direct_gain_norm(r.controller), x_eq, values, violation, robust
 
     return jax.jit(jax.vmap(one) if batched else one)
 
