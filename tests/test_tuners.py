@@ -10,6 +10,7 @@ import math
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -81,6 +82,63 @@ def _counts(count, feasible, ok, norm, values, total=25):
     n = len(count)
     return ExactCounts(np.asarray(count), np.asarray(feasible), np.asarray(ok), np.asarray(norm, dtype=float),
                        np.asarray(values, dtype=float), np.zeros((n, 5, 5), bool), np.zeros(n, bool), total, {})
+
+
+def test_a_part_of_a_population_counts_as_the_whole_batch_does():
+    prob = _problem()
+    th = tuners._Run(prob, EXACT, tuners.Budget(60.0)).theta_of(np.random.default_rng(0).uniform(size=(6, 2)))
+    full = tuners.exact_counts(prob, th, GRID, EXACT.criteria, EXACT.dt, early_retirement=False)
+    assert full.feasible.sum() >= 3  # the draws mix feasible and infeasible candidates
+    mask = np.zeros(6, dtype=bool)
+    mask[np.flatnonzero(full.feasible)[:2]] = True
+    mask[np.flatnonzero(~full.feasible)[:1]] = True
+    part = tuners.exact_counts(prob, th, GRID, EXACT.criteria, EXACT.dt, early_retirement=False, counted=mask)
+    np.testing.assert_array_equal(part.feasible, full.feasible)
+    np.testing.assert_array_equal(part.count, np.where(mask, full.count, -1))
+    with pytest.raises(ValueError, match="^counted"):
+        tuners.exact_counts(prob, th, GRID, EXACT.criteria, EXACT.dt, counted=np.ones(5, dtype=bool))
+
+
+def _slow_counts(monkeypatch, seconds_each):
+    """exact_counts that take ``seconds_each`` per counted feasible candidate; returns the parts' sizes."""
+    real, parts = tuners.exact_counts, []
+
+    def slow(problem, thetas, *args, counted=None, **kw):
+        res = real(problem, thetas, *args, counted=counted, **kw)
+        paid = int((res.feasible & (np.ones(len(thetas), bool) if counted is None else counted)).sum())
+        parts.append(paid)
+        time.sleep(seconds_each * paid)
+        return res
+
+    monkeypatch.setattr(tuners, "exact_counts", slow)
+    return parts
+
+
+def test_a_population_is_counted_in_parts_that_fit_the_budget(monkeypatch):
+    prob = _problem()
+    th = tuners._Run(prob, EXACT, tuners.Budget(60.0)).theta_of(np.random.default_rng(1).uniform(size=(8, 2)))
+    feasible = tuners.exact_counts(prob, th, GRID, EXACT.criteria, EXACT.dt, early_retirement=False).feasible
+    parts = _slow_counts(monkeypatch, 0.4)
+    # no cost known yet: one feasible candidate first, then the rest together while it fits
+    run = tuners._Run(prob, EXACT, tuners.Budget(30.0))
+    scores = run.count(th)
+    assert scores is not None and np.all(np.isfinite(scores))
+    assert parts[-1] == feasible.sum() - sum(parts[:-1]) and max(parts[:-1]) == 1
+    assert run.budget.counts["exact_simulations"] == feasible.sum() and run.budget.counts["candidates"] == 8
+    # a budget that holds about 2.5 more: the run counts up to two of the next population (the
+    # first part's realization and infeasible candidates cost a little too), records them, stops
+    parts.clear()
+    spent = run.budget.elapsed()
+    run.budget.seconds = spent + 2.5 * 0.4 + 0.05
+    run._per_candidate = 0.4
+    nxt = tuners._Run(prob, EXACT, tuners.Budget(1.0)).theta_of(np.random.default_rng(2).uniform(size=(8, 2)))
+    before = dict(run.budget.counts)
+    assert run.count(nxt) is None
+    assert 1 <= sum(parts) <= 2
+    assert run.budget.counts["exact_simulations"] - before["exact_simulations"] == sum(parts)
+    assert len(run.seen) == 8 + run.budget.counts["candidates"] - before["candidates"] < 16
+    counted = list(parts)
+    assert run.count(nxt) is None and parts == counted  # nothing more fits
 
 
 def test_exact_scores_order_designs_as_the_goal_says():

@@ -52,8 +52,9 @@ the surrogate at uniform draws (:func:`_band_draws`).
 Honest accounting: each run's ``wall_s`` includes every compilation (``compile_s`` reports
 their share: JAX's trace, lowering and XLA compile events), every synthesis of an infeasible
 candidate, every gradient and every exact count used to choose. A method starts an evaluation
-only while the elapsed time plus the last evaluation of the same kind fits the budget, so a run
-ends within about one evaluation of it. ``simulations`` counts closed-loop simulations of the
+only while the elapsed time plus the last evaluation of the same kind fits the budget, and a
+population is counted in parts that each fit (:meth:`_Run.count`), so a run ends within about
+one evaluation (one candidate's exact count) of it. ``simulations`` counts closed-loop simulations of the
 training grid (surrogate evaluations, with or without gradient, and exact counts of feasible
 candidates).
 
@@ -194,6 +195,12 @@ class Budget:
         end = self.seconds if until is None else min(self.seconds, until)
         return bool(_agree(float(time.perf_counter() - self.t0 + seconds <= end)))
 
+    def room(self, seconds_each: float) -> int:
+        """How many evaluations of ``seconds_each`` seconds fit the rest of the budget (process 0
+        decides for every process)."""
+        left = self.seconds - (time.perf_counter() - self.t0)
+        return int(_agree(float(max(0, math.floor(left / max(seconds_each, 1e-9))))))
+
     def last(self, kind) -> float:
         """The last evaluation of ``kind``'s time less its compilation (s; 0 before the first)."""
         return self._last.get(kind, 0.0)
@@ -294,6 +301,7 @@ class _Run:
         self.trace: list = []
         self.seen: dict = {}
         self.screened: dict = {}  # theta -> surrogate score (the screening refinement)
+        self._per_candidate = None  # seconds an exact count costs per feasible candidate (the last part's)
 
     def theta_of(self, u) -> np.ndarray:
         return self.lo + np.clip(np.asarray(u, dtype=float), 0.0, 1.0) * self.width
@@ -302,32 +310,79 @@ class _Run:
         return (np.asarray(theta, dtype=float) - self.lo) / self.width
 
     def count(self, thetas, drawn: bool = False) -> np.ndarray | None:
-        """Exact scores of a population, or None when it does not fit the budget (``drawn``: the
-        candidates were counted as drawn already)."""
+        """Exact scores of a population, or None when it does not fit the budget whole (``drawn``:
+        the candidates were counted as drawn already).
+
+        A population is counted in parts that each fit the budget: before the run knows what an
+        exact count costs, one candidate alone (the first evaluation may start at any time before
+        the end); after it, as many as the rest of the budget holds at the last part's cost per
+        feasible candidate (infeasible candidates cost no simulation and join any part). When
+        the budget ends inside a population, the part counted is recorded (its best can be the
+        reported design) and None is returned.
+        """
         thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
-        kind = ("exact", thetas.shape[0])
-        if not self.budget.allows(kind):
+        n = thetas.shape[0]
+        t_start = time.perf_counter()
+        todo = np.ones(n, dtype=bool)
+        feasible = None  # known after the first part of an exact count (it realizes the whole population)
+        scores = np.full(n, np.nan)
+        while todo.any():
+            pick = self._part(todo, feasible)
+            if pick is None:
+                break
+            t0 = time.perf_counter()
+            got, feasible_all, paid_rows = self._score(thetas, pick, drawn)
+            t1 = time.perf_counter()
+            if paid_rows:
+                self._per_candidate = max(1e-6, t1 - t0 - compile_seconds(t0, t1)) / paid_rows
+            feasible = feasible_all if feasible_all is not None else feasible
+            scores[pick] = got
+            todo &= ~pick
+            for th, sc in zip(thetas[pick], got):
+                self.seen[tuple(np.round(th, 12))] = float(sc)
+                if sc > self.best_score:
+                    self.best_score, self.best_theta = float(sc), th.copy()
+            self.trace.append([round(self.budget.elapsed(), 3), self.best_score])
+        if todo.all():
             return None
-        t0 = time.perf_counter()
+        self.budget.spent(("exact", n), t_start)
+        return None if todo.any() else scores
+
+    def _part(self, todo: np.ndarray, feasible: np.ndarray | None) -> np.ndarray | None:
+        """The next part of a population to count (a (D,) mask), or None when none fits."""
+        if not self.budget.fits(0.0):
+            return None
+        idx = np.flatnonzero(todo)
+        if feasible is None:
+            free, paid = idx[:0], idx
+        else:
+            free, paid = idx[~feasible[idx]], idx[feasible[idx]]
+        k = 1 if self._per_candidate is None else self.budget.room(self._per_candidate)
+        chosen = np.concatenate([free, paid[:k]])
+        if not len(chosen) or (len(free) == 0 and k == 0):
+            return None
+        mask = np.zeros(len(todo), dtype=bool)
+        mask[chosen] = True
+        return mask
+
+    def _score(self, thetas: np.ndarray, pick: np.ndarray, drawn: bool) -> tuple:
+        """``(scores of the picked rows, feasibility of every row or None, feasible rows counted)``
+        of one part; its costs go to the budget's counts."""
+        c = self.budget.counts
         if self.problem.goal.kind == "certified":
-            res = certified_scores(self.problem, thetas, self.exact.dt, self.exact.criteria.tolerance_deg)
-            paid = "certificates"
+            res = certified_scores(self.problem, thetas[pick], self.exact.dt, self.exact.criteria.tolerance_deg)
+            feasible_picked, feasible_all, paid = res.feasible, None, "certificates"
+            got = exact_scores(self.problem, res)
         else:
             res = exact_counts(self.problem, thetas, self.exact.grid, self.exact.criteria, self.exact.dt,
-                               early_retirement=self.exact.early_retirement, devices=self.exact.devices)
-            paid = "exact_simulations"
-        self.budget.spent(kind, t0)
-        scores = exact_scores(self.problem, res)
-        c = self.budget.counts
-        c["candidates"] += 0 if drawn else len(scores)
-        c["infeasible"] += int((~res.feasible).sum())
-        c[paid] += int(res.feasible.sum())
-        for th, s in zip(thetas, scores):
-            self.seen[tuple(np.round(th, 12))] = float(s)
-            if s > self.best_score:
-                self.best_score, self.best_theta = float(s), th.copy()
-        self.trace.append([round(self.budget.elapsed(), 3), self.best_score])
-        return scores
+                               early_retirement=self.exact.early_retirement, devices=self.exact.devices,
+                               counted=pick)
+            feasible_picked, feasible_all, paid = res.feasible[pick], res.feasible, "exact_simulations"
+            got = exact_scores(self.problem, res)[pick]
+        c["candidates"] += 0 if drawn else len(got)
+        c["infeasible"] += int((~feasible_picked).sum())
+        c[paid] += int(feasible_picked.sum())
+        return got, feasible_all, int(feasible_picked.sum())
 
     def screen(self, thetas, until: float) -> np.ndarray | None:
         """Surrogate scores of a population (:func:`surrogate_scores`), one candidate at a time,

@@ -90,8 +90,9 @@ class ExactCounts(NamedTuple):
 
     Attributes:
         count: (D,) int, converged initial conditions (summed over the set points); -1 where
-            infeasible.
-        feasible: (D,) bool: synthesis succeeded, finite, gain bound met (these were simulated).
+            infeasible or not counted (:func:`exact_counts`' ``counted``).
+        feasible: (D,) bool: synthesis succeeded, finite, gain bound met (those counted were
+            simulated).
         ok: (D,) bool, the synthesis succeeded.
         gain_norm: (D,) ``||direct gain||_2``.
         values: (D, n_variables) the tuned fields' values.
@@ -232,7 +233,8 @@ def feasible_batch(problem: Problem, thetas) -> tuple[RealizedBatch, np.ndarray]
 
 
 def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = Criteria(), dt: float = DEFAULT_DT,
-                 *, early_retirement: bool = True, devices: int | None = None, _realized=None) -> ExactCounts:
+                 *, early_retirement: bool = True, devices: int | None = None, counted=None,
+                 _realized=None) -> ExactCounts:
     """Exact ROA counts of a batch of candidates in one sharded sweep.
 
     Args:
@@ -246,6 +248,9 @@ def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = 
             and retire its runs in the proven set (the map is identical; False: every run to
             the horizon).
         devices: devices to shard over (None = all).
+        counted: (D,) bool, the candidates to count (None: all). The others are realized
+            (their ``feasible`` is reported) but neither certified nor simulated, and count
+            ``-1``; the program is the whole batch's, so counting a batch in parts compiles once.
 
     Returns:
         :class:`ExactCounts`. Infeasible candidates (failed synthesis, non-finite design,
@@ -255,13 +260,14 @@ def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = 
         every one are simulated) and the counts summed.
     """
     if len(problem.parts) > 1:
-        return _summed_counts(problem, thetas, grid, criteria, dt, early_retirement, devices)
+        return _summed_counts(problem, thetas, grid, criteria, dt, early_retirement, devices, counted)
     t0 = time.perf_counter()
     # _realized: (RealizedBatch, feasible) of these candidates, computed already (a part of a
     # problem of several set points, feasible only where every part is)
     rb, feasible = feasible_batch(problem, thetas) if _realized is None else _realized
     plants, ctrls, ok, norm, x_eq, values, violation, robust = rb
     D = values.shape[0]
+    active = feasible & _counted_mask(counted, D)
     shape = grid.shape
     # stand-ins for infeasible candidates (never simulated): a feasible one's parameters and
     # set point, so that no non-finite value enters the program
@@ -274,22 +280,22 @@ def exact_counts(problem: Problem, thetas, grid: GridSpec, criteria: Criteria = 
     t_synth = time.perf_counter() - t0
     t1 = time.perf_counter()
     certs = [None] * D
-    if early_retirement and ref is not None:
+    if early_retirement and active.any():
         # the sweep's program compiles in the background while the certificates are proven
         ahead = compile_designs_ahead(plants, ctrls, x0s, dt=dt, criteria=criteria, devices=devices)
-        for i in np.flatnonzero(feasible):
+        for i in np.flatnonzero(active):
             certs[i] = certify(tree_slice(plants, i), tree_slice(ctrls, i), x_eq[i], dt=dt,
                                tolerance_deg=criteria.tolerance_deg)
         ahead.exception()  # wait for the compilation (a failure there is raised again by the sweep)
     t_cert = time.perf_counter() - t1
-    if ref is None:
+    if not active.any():
         conv = np.zeros((D,) + shape, dtype=bool)
         t_sweep = 0.0
     else:
-        res = sweep_designs(plants, ctrls, x0s, dt=dt, criteria=criteria, certificates=certs, active=feasible,
+        res = sweep_designs(plants, ctrls, x0s, dt=dt, criteria=criteria, certificates=certs, active=active,
                             devices=devices)
         conv, t_sweep = res.converged.reshape((D,) + shape), res.elapsed_s
-    count = np.where(feasible, conv.reshape(D, -1).sum(axis=1), -1)
+    count = np.where(active, conv.reshape(D, -1).sum(axis=1), -1)
     return ExactCounts(count.astype(int), feasible, np.asarray(ok, dtype=bool), np.asarray(norm, dtype=float),
                        np.asarray(values), conv, np.array([c is not None for c in certs]), int(np.prod(shape)),
                        {"synthesis": round(t_synth, 3), "certify": round(t_cert, 3), "sweep": round(t_sweep, 3),
@@ -302,16 +308,27 @@ def _largest(results, name: str) -> np.ndarray:
     return np.max(np.stack([getattr(r, name) for r in results]), axis=0)
 
 
-def _summed_counts(problem: Problem, thetas, grid, criteria, dt, early_retirement, devices) -> ExactCounts:
+def _counted_mask(counted, D: int) -> np.ndarray:
+    """:func:`exact_counts`' ``counted`` as a (D,) bool array."""
+    if counted is None:
+        return np.ones(D, dtype=bool)
+    mask = np.asarray(counted)
+    if mask.shape != (D,) or mask.dtype != bool:
+        raise ValueError(f"counted: expected a ({D},) bool array, got {mask.dtype} of shape {mask.shape}")
+    return mask
+
+
+def _summed_counts(problem: Problem, thetas, grid, criteria, dt, early_retirement, devices, counted) -> ExactCounts:
     """:func:`exact_counts` of a problem of several set points: each part's, summed."""
     t0 = time.perf_counter()
     realized = [feasible_batch(part, thetas) for part in problem.parts]  # each part realized once
     need = np.all(np.stack([f for _, f in realized]), axis=0)
     t_realize = time.perf_counter() - t0
     res = [exact_counts(part, thetas, grid, criteria, dt, early_retirement=early_retirement, devices=devices,
-                        _realized=(rb, need.copy())) for part, (rb, _) in zip(problem.parts, realized)]
+                        counted=counted, _realized=(rb, need.copy())) for part, (rb, _) in zip(problem.parts, realized)]
     feasible = np.all(np.stack([r.feasible for r in res]), axis=0)
-    count = np.where(feasible, np.sum(np.stack([r.count for r in res]), axis=0), -1)
+    active = feasible & _counted_mask(counted, len(feasible))
+    count = np.where(active, np.sum(np.stack([r.count for r in res]), axis=0), -1)
     timing = {k: round(sum(r.timing_s[k] for r in res), 3) for k in ("synthesis", "certify", "sweep")}
     timing["synthesis"] = round(timing["synthesis"] + t_realize, 3)
     timing["total"] = round(time.perf_counter() - t0, 3)
