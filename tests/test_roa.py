@@ -145,6 +145,43 @@ def test_float32_sweep_resumes_suspended_runs():
     run_float32(code)
 
 
+def test_float32_precision_runs_the_single_precision_program_in_a_float64_process(tmp_path):
+    # the reference: the same sweep in a fresh process with x64 off (one device)
+    code = (
+        "import sys, numpy as np, jax, jax.numpy as jnp\n"
+        "from jaxacrobot import model\n"
+        "from jaxacrobot.control.controllers import StateFeedback\n"
+        "from jaxacrobot.roa import Criteria, GridSpec, make_grid, sweep\n"
+        "assert not jax.config.jax_enable_x64\n"
+        "with jax.enable_x64(True):  # the inputs as the float64 process has them, then rounded once\n"
+        "    p = model.spong(); x, u = model.upright(p)\n"
+        f"    c = StateFeedback(jnp.asarray({SPONG_K}), x, u)\n"
+        "    x0 = make_grid(np.asarray(x), GridSpec((-180, 180, 20), (-180, 180, 20))).x0\n"
+        "    single = lambda t: jax.tree.map(lambda a: np.asarray(a, np.float32), t)\n"
+        "    plant, c, x0 = single(model.TorquePlant(p)), single(c), x0.astype(np.float32)\n"
+        "r = sweep(plant, c, x0, dt=0.005, criteria=Criteria(6.0, 5.0, 720.0))\n"
+        f"np.savez({str(tmp_path / 'f32.npz')!r}, converged=r.converged, decided=r.decided_s)\n"
+    )
+    run_float32(code)
+    ref = np.load(tmp_path / "f32.npz")
+    p, c = _spong_controller()
+    x0 = make_grid(np.asarray(model.upright(p)[0]), GridSpec((-180, 180, 20), (-180, 180, 20))).x0
+    crit = Criteria(6.0, 5.0, 720.0)
+    assert jax.config.jax_enable_x64 and len(jax.devices()) == 2
+    got = sweep(model.TorquePlant(p), c, x0, dt=0.005, criteria=crit, precision="float32")  # two queues, strict dtypes
+    np.testing.assert_array_equal(got.converged, ref["converged"])
+    np.testing.assert_array_equal(got.decided_s, ref["decided"].astype(np.float64))
+    assert jax.config.jax_enable_x64  # restored
+    double = sweep(model.TorquePlant(p), c, x0, dt=0.005, criteria=crit)
+    assert not np.array_equal(double.decided_s, got.decided_s)  # another arithmetic: divergence steps differ
+    assert int((double.converged != got.converged).sum()) <= 3  # and the map nearly the same
+    with pytest.raises(ValueError, match="^precision"):
+        sweep(model.TorquePlant(p), c, x0, dt=0.005, criteria=crit, precision="float16")
+    cert = certify(model.TorquePlant(p), c, model.upright(p)[0], dt=0.005, tolerance_deg=5.0)
+    with pytest.raises(ValueError, match="^certificate"):
+        sweep(model.TorquePlant(p), c, x0, dt=0.005, criteria=crit, certificate=cert, precision="float32")
+
+
 @pytree
 @dataclasses.dataclass(frozen=True)
 class _WithIntegrator(Plant):

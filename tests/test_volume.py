@@ -347,6 +347,9 @@ def test_gpu_script_dry_run(tmp_path):
     assert all(v["cells_differing_from_first"] == 0 for v in line["slots_measured"].values())
     assert line["chunk_chosen"] in (50, 100) and set(line["chunks_measured"]) == {"50", "100"}
     assert 0 <= line["volume"]["ci95"][0] <= line["volume"]["fraction"] <= line["volume"]["ci95"][1] <= 1
+    f32 = line["maps"]["coarse"]["float32"]  # the float32 map beside the float64 one
+    assert 0 <= f32["cells_differing_from_float64"] <= 169 and f32["full_horizon_ic_steps_per_s"] > 0
+    assert abs(f32["count"] - line["maps"]["coarse"]["count"]) <= f32["cells_differing_from_float64"]
 
 
 # ------------------------------------------------------------------ the proven inner estimate

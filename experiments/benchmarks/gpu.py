@@ -12,9 +12,11 @@ On the default backend (a GPU when one is present), float64 throughout:
 
 ``--dry-run`` runs every part at toy sizes (a 30-degree map for both, 2 widths, 1024 volume
 samples, one repeat) on whatever backend is there, CPU included: the CI's check that the
-prepared command works. Not built yet (the JSON line says so): native ``sin``/``cos`` against
-the polynomial on the GPU, and a float32 option. Goal on one H100: 1e9 initial-condition steps
-per second in float64.
+prepared command works. Each map also runs in float32 (``sweep(..., precision="float32")``,
+without early retirement, which is proven for float64 only): its count, the cells that differ
+from the float64 map, and both precisions' full-horizon speeds. Not built yet (the JSON line
+says so): native ``sin``/``cos`` against the polynomial on the GPU. Goal on one H100: 1e9
+initial-condition steps per second in float64.
 
     bash experiments/benchmarks/gpu.sh [--dry-run]
 """
@@ -110,7 +112,28 @@ def main() -> None:
         steps = float(np.sum(np.round(res.decided_s / dt)))
         return {"step_deg": step, "points": int(x0.shape[0]), "count": res.count, "first_s": round(first, 4),
                 "warm_s": round(warm, 4), "ic_steps": steps, "ic_steps_per_s": round(steps / warm),
-                "map_sha1": hashlib.sha1(np.asarray(res.converged).tobytes()).hexdigest()[:12]}
+                "map_sha1": hashlib.sha1(np.asarray(res.converged).tobytes()).hexdigest()[:12],
+                "float32": single(x0, res)}
+
+    def single(x0, ref_res):
+        """The float32 sweep of the map (no early retirement: it is proven for float64) against
+        the float64 one: count, cells that differ, warm speeds of both without retirement."""
+        out = {}
+        for precision in ("float32", "float64"):
+            run = lambda: sweep(plant, ctrl, x0, dt=dt, criteria=crit, slots=best, chunk=chunk, precision=precision)
+            res = run()  # compiles
+            runs = []
+            for _ in range(args.repeats):
+                t = time.perf_counter()
+                res = run()
+                runs.append(time.perf_counter() - t)
+            steps = float(np.sum(np.round(res.decided_s / dt)))
+            out[precision] = (res, statistics.median(runs), steps)
+        r32, w32, s32 = out["float32"]
+        _, w64, s64 = out["float64"]
+        return {"count": r32.count, "cells_differing_from_float64": int((r32.converged != ref_res.converged).sum()),
+                "full_horizon_warm_s": round(w32, 4), "full_horizon_ic_steps_per_s": round(s32 / w32),
+                "float64_full_horizon_warm_s": round(w64, 4), "float64_full_horizon_ic_steps_per_s": round(s64 / w64)}
 
     maps = {"coarse": map_line(coarse_step), "fine": map_line(args.fine_deg)}
 
@@ -144,7 +167,7 @@ def main() -> None:
                    "samples_per_s": round(n / vol_s, 1)},
         "goal_ic_steps_per_s": 1e9,
         "goal_met": bool(fine_rate >= 1e9),
-        "not_built": ["native sin/cos against the polynomial on the GPU", "float32 option and its map agreement"],
+        "not_built": ["native sin/cos against the polynomial on the GPU"],
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "horizon_s": crit.horizon_s,
         "dt": dt,

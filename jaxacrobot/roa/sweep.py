@@ -60,7 +60,7 @@ from jaxacrobot.sim.integrate import rk4_step, whole_steps
 from jaxacrobot.spec import FieldError
 
 __all__ = ["Criteria", "SimOptions", "SweepResult", "sweep", "compile_ahead", "step_batch", "device_mesh", "STATUS",
-           "DEFAULT_DT"]
+           "DEFAULT_DT", "PRECISIONS"]
 
 #: The RK4 step of every published map (s): each paper map equals, cell for cell, its map at
 #: a quarter of this step (tests/test_roa.py; README "Step size").
@@ -161,6 +161,17 @@ class SweepResult(NamedTuple):
 # 64 slots keep every slot busy under the round robin (~99 long runs per device share
 # them) and stay fast per lane; 32 pay more per lane, 128 leave slots idle at the end.
 _DEFAULT_SLOTS = 64
+#: the arithmetic a sweep can run in (:func:`sweep`'s ``precision``)
+PRECISIONS = ("float64", "float32")
+
+
+def _single(tree):
+    """``tree`` with its floating-point leaves rounded to float32 numpy values."""
+    def leaf(a):
+        arr = np.asarray(a)
+        return arr.astype(np.float32) if np.issubdtype(arr.dtype, np.floating) else a
+
+    return jax.tree.map(leaf, tree)
 
 _REPORT_EVERY = 32  # chunks between progress reports (the last one is reported by sweep() itself)
 # progress sinks of the sweeps running now, by the tag their program reports with, one per
@@ -365,10 +376,16 @@ def run_on_devices(fn, calls) -> list:
     """``fn(*args)`` for every ``(device, args)`` of ``calls``, all at once (a thread each).
 
     ``args`` holds the device's queue committed to it, so each call runs there (the
-    executable is compiled once per device, from the same program). Returns the outputs in
-    the order of ``calls``, ready.
+    executable is compiled once per device, from the same program). The threads run with
+    the caller's ``jax_enable_x64`` (a float32 sweep sets it off for its own thread only).
+    Returns the outputs in the order of ``calls``, ready.
     """
-    run = lambda call: jax.block_until_ready(fn(*call[1]))
+    x64 = bool(jax.config.jax_enable_x64)  # the caller's (a context manager's setting is per thread)
+
+    def run(call):
+        with jax.enable_x64(x64):
+            return jax.block_until_ready(fn(*call[1]))
+
     if len(calls) <= 1:
         return [run(call) for call in calls]
     # trace once before the threads start: concurrent first calls would each trace the same
@@ -546,6 +563,7 @@ def sweep(
     chunk: int = 50,
     progress: Callable[[int, int], None] | None = None,
     q1_star: float | None = None,
+    precision: str = "float64",
 ) -> SweepResult:
     """Classify a batch of initial conditions by the paper's criteria.
 
@@ -570,10 +588,30 @@ def sweep(
         q1_star: the link-1 angle the criteria measure against (rad); default the
             controller's set point ``x_eq[0]`` (e.g. the closed loop's rest point instead,
             under a model error).
+        precision: ``"float64"`` (the default; float32 where ``jax_enable_x64`` is off) or
+            ``"float32"``: the program runs in single precision (inputs rounded to float32,
+            XLA's own ``sin``/``cos``) whatever ``jax_enable_x64`` says. Its map can differ
+            from the float64 one in cells near the basin's edge (docs/scaling.md measures
+            them); it takes no certificate (early retirement is proven for the float64 step).
 
     Returns:
         A :class:`SweepResult`.
+
+    Raises:
+        ValueError: a bad argument, named (e.g. ``precision``, or a certificate with
+            ``precision="float32"``).
     """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision: expected one of {', '.join(map(repr, PRECISIONS))}, got {precision!r}")
+    if precision == "float32" and jax.config.jax_enable_x64:
+        if certificate is not None:
+            raise ValueError('certificate: early retirement is proven for the float64 step; a precision="float32" '
+                             "sweep takes certificate=None")
+        with jax.enable_x64(False):
+            res = sweep(_single(plant), _single(controller), np.asarray(x0s, dtype=np.float32), dt=dt,
+                        criteria=criteria, devices=devices, slots=slots, chunk=chunk, progress=progress,
+                        q1_star=None if q1_star is None else float(np.float32(q1_star)))
+        return res._replace(decided_s=np.asarray(res.decided_s, dtype=np.float64))
     plan = _plan(plant, controller, x0s, dt, criteria, certificate, devices, slots, chunk, progress is not None,
                  q1_star)
     _await_ahead(plan.key)
