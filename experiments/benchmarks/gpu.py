@@ -76,8 +76,10 @@ def main() -> None:
     def grid(step):
         return make_grid(np.asarray(x_eq), GridSpec((-180, 180, step), (-180, 180, step))).x0
 
-    def timed(x0, slots, repeats, chunk=50):
-        run = lambda: sweep(plant, ctrl, x0, dt=dt, criteria=crit, certificate=cert, slots=slots, chunk=chunk)
+    def timed(x0, slots, repeats, chunk=50, **kw):
+        """(the sweep's result, median warm seconds); ``kw``: sweep's, the certificate by default."""
+        kw = {"certificate": cert, **kw}
+        run = lambda: sweep(plant, ctrl, x0, dt=dt, criteria=crit, slots=slots, chunk=chunk, **kw)
         res = run()  # compiles
         runs = []
         for _ in range(repeats):
@@ -109,7 +111,7 @@ def main() -> None:
         res = sweep(plant, ctrl, x0, dt=dt, criteria=crit, certificate=cert, slots=best, chunk=chunk)
         first = time.perf_counter() - t
         res, warm = timed(x0, best, args.repeats, chunk)
-        steps = float(np.sum(np.round(res.decided_s / dt)))
+        steps = ic_steps(res)
         return {"step_deg": step, "points": int(x0.shape[0]), "count": res.count, "first_s": round(first, 4),
                 "warm_s": round(warm, 4), "ic_steps": steps, "ic_steps_per_s": round(steps / warm),
                 "map_sha1": hashlib.sha1(np.asarray(res.converged).tobytes()).hexdigest()[:12],
@@ -118,22 +120,16 @@ def main() -> None:
     def single(x0, ref_res):
         """The float32 sweep of the map (no early retirement: it is proven for float64) against
         the float64 one: count, cells that differ, warm speeds of both without retirement."""
-        out = {}
-        for precision in ("float32", "float64"):
-            run = lambda: sweep(plant, ctrl, x0, dt=dt, criteria=crit, slots=best, chunk=chunk, precision=precision)
-            res = run()  # compiles
-            runs = []
-            for _ in range(args.repeats):
-                t = time.perf_counter()
-                res = run()
-                runs.append(time.perf_counter() - t)
-            steps = float(np.sum(np.round(res.decided_s / dt)))
-            out[precision] = (res, statistics.median(runs), steps)
-        r32, w32, s32 = out["float32"]
-        _, w64, s64 = out["float64"]
+        r32, w32 = timed(x0, best, args.repeats, chunk, certificate=None, precision="float32")
+        r64, w64 = timed(x0, best, args.repeats, chunk, certificate=None)
         return {"count": r32.count, "cells_differing_from_float64": int((r32.converged != ref_res.converged).sum()),
-                "full_horizon_warm_s": round(w32, 4), "full_horizon_ic_steps_per_s": round(s32 / w32),
-                "float64_full_horizon_warm_s": round(w64, 4), "float64_full_horizon_ic_steps_per_s": round(s64 / w64)}
+                "full_horizon_warm_s": round(w32, 4), "full_horizon_ic_steps_per_s": round(ic_steps(r32) / w32),
+                "float64_full_horizon_warm_s": round(w64, 4),
+                "float64_full_horizon_ic_steps_per_s": round(ic_steps(r64) / w64)}
+
+    def ic_steps(res):
+        """Every run's steps up to its decision."""
+        return float(np.sum(np.round(res.decided_s / dt)))
 
     maps = {"coarse": map_line(coarse_step), "fine": map_line(args.fine_deg)}
 

@@ -359,7 +359,7 @@ class _Run:
             free, paid = idx[~feasible[idx]], idx[feasible[idx]]
         k = 1 if self._per_candidate is None else self.budget.room(self._per_candidate)
         chosen = np.concatenate([free, paid[:k]])
-        if not len(chosen) or (len(free) == 0 and k == 0):
+        if not len(chosen):
             return None
         mask = np.zeros(len(todo), dtype=bool)
         mask[chosen] = True
