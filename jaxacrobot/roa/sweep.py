@@ -603,10 +603,10 @@ def sweep(
     """
     if precision not in PRECISIONS:
         raise ValueError(f"precision: expected one of {', '.join(map(repr, PRECISIONS))}, got {precision!r}")
+    if precision == "float32" and certificate is not None:
+        raise ValueError('certificate: early retirement is proven for the float64 step; a precision="float32" '
+                         "sweep takes certificate=None")
     if precision == "float32" and jax.config.jax_enable_x64:
-        if certificate is not None:
-            raise ValueError('certificate: early retirement is proven for the float64 step; a precision="float32" '
-                             "sweep takes certificate=None")
         with jax.enable_x64(False):
             res = sweep(_single(plant), _single(controller), np.asarray(x0s, dtype=np.float32), dt=dt,
                         criteria=criteria, devices=devices, slots=slots, chunk=chunk, progress=progress,
