@@ -190,12 +190,34 @@ def test_the_recommended_tuner_screens_on_the_surrogate_where_exact_counts_are_d
     assert scr["screened"] >= 2 and scr["verified"] >= 1
     c = res.counts
     assert c["exact_simulations"] == 1 + scr["verified"]  # the start and the verified designs
-    assert c["surrogate_simulations"] == scr["screened"] + c["gradient_evaluations"]
+    # infeasible candidates are screened without a surrogate simulation
+    assert c["surrogate_simulations"] == scr["screened"] - scr["screened_infeasible"] + c["gradient_evaluations"]
     if method == "recommended_no_gradient":
         assert c["gradient_evaluations"] == 0
     # reported: the best exact count, never below the start's
     assert res.chosen_by == "exact training count" and res.score == max(b for _, b in res.trace)
     assert res.score >= info["start"]["score"]
+
+
+def test_screening_scores_an_infeasible_candidate_without_simulating_it():
+    prob = _problem()
+    thetas = np.array([[0.0, 0.0], [-3.0, 0.0], [0.5, -0.5]])  # the middle one exceeds the gain bound
+    run = tuners._Run(prob, EXACT, tuners.Budget(600.0))
+    scores = run.screen(thetas, 600.0)
+    c = run.budget.counts
+    assert c["surrogate_simulations"] == 2 and c["candidates"] == 3 and c["infeasible"] == 1
+    fn = tuners._surrogate_score_fn(prob)
+    for i in (0, 2):  # the feasible ones: the surrogate's own score
+        assert scores[i] == tuners.surrogate_scores(prob, *fn(thetas[i]))[()] >= 0
+    # the infeasible one: what its exact count scores, below every feasible one, with no simulation
+    exact = tuners.exact_counts(prob, thetas[1:2], EXACT.grid, EXACT.criteria, EXACT.dt, early_retirement=False)
+    assert not exact.feasible[0]
+    np.testing.assert_allclose(scores[1], tuners.exact_scores(prob, exact)[0], rtol=1e-12)
+    assert scores[1] < 0
+    assert run.screened == {tuple(np.round(th, 12)): float(s) for th, s in zip(thetas, scores)}
+    # a budget that ends before the next evaluation: None, and nothing more is simulated
+    assert run.screen(thetas, run.budget.elapsed()) is None
+    assert c["surrogate_simulations"] == 2
 
 
 def test_surrogate_scores_put_infeasible_candidates_below_feasible_ones():

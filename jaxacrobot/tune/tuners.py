@@ -385,20 +385,36 @@ class _Run:
         return got, feasible_all, int(feasible_picked.sum())
 
     def screen(self, thetas, until: float) -> np.ndarray | None:
-        """Surrogate scores of a population (:func:`surrogate_scores`), one candidate at a time,
-        or None when the next one would end after ``until`` seconds of the budget."""
+        """Surrogate scores of a population (:func:`surrogate_scores`), or None when the next
+        evaluation would end after ``until`` seconds of the budget.
+
+        The population is realized first (one compiled batch, no simulation): an infeasible
+        candidate scores as its exact count would (:func:`exact_scores`, below every feasible
+        one) without a surrogate simulation; the feasible ones are simulated one at a time.
+        """
+        thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
+        n = thetas.shape[0]
+        if not self.budget.fits(self.budget.last(("realize", n)), until):
+            return None
+        t0 = time.perf_counter()
+        rb = realize_batch(self.problem, thetas)
+        self.budget.spent(("realize", n), t0)
+        keep = feasible_mask(self.problem, rb.ok, rb.gain_norm, rb.robust)
+        out = -(1.0 + constraint_excess(self.problem, rb.ok, rb.gain_norm, rb.robust, rb.violation))
+        c = self.budget.counts
+        c["candidates"] += n
+        c["infeasible"] += int((~keep).sum())
         fn = _surrogate_score_fn(self.problem)
-        out = []
-        for th in np.atleast_2d(np.asarray(thetas, dtype=float)):
-            if not self.budget.fits(self.budget.last("surrogate"), until):
-                return None
-            t0 = time.perf_counter()
-            score = float(surrogate_scores(self.problem, *fn(th))[()])
-            self.budget.spent("surrogate", t0)
-            self.budget.counts["surrogate_simulations"] += 1
-            self.screened[tuple(np.round(th, 12))] = score
-            out.append(score)
-        return np.asarray(out)
+        for i in range(n):
+            if keep[i]:
+                if not self.budget.fits(self.budget.last("surrogate"), until):
+                    return None
+                t0 = time.perf_counter()
+                out[i] = float(surrogate_scores(self.problem, *fn(thetas[i]))[()])
+                self.budget.spent("surrogate", t0)
+                c["surrogate_simulations"] += 1
+            self.screened[tuple(np.round(thetas[i], 12))] = float(out[i])
+        return out
 
 
 def popsize(d: int) -> int:
@@ -719,6 +735,7 @@ def _screened(run: _Run, rng: np.random.Generator, t_exact: float, jac_future) -
             break
         verified += 1
     return {"screen": {"global": glob, "iterations": iterations, "moves": moves, "screened": len(run.screened),
+                       "screened_infeasible": sum(sc < 0 for sc in run.screened.values()),
                        "verified": verified, "best_surrogate": start[1], "gradient": jac is not None,
                        "search_until_s": round(until, 3)}}
 
