@@ -34,6 +34,7 @@ from jaxacrobot.tune import (
     validity,
     value_and_grad_fn,
 )
+from jaxacrobot.tune.refine import evaluate_jacobian
 from jaxacrobot.tune.tuners import exact_scores
 
 CONFIG = Path(__file__).resolve().parents[1] / "experiments" / "configs" / "codesign_robot.toml"
@@ -256,3 +257,23 @@ force_limit = "actuator"
     par = Parametrization(Candidate(model=p, controller=LQR()), (Variable("model.r", "bounded", 0.5, 0.9),))
     x0 = np.array([[math.pi / 2, 0.0, 0.0, 0.0]])
     assert Problem(par, Constraint(gain_norm_max=300.0), Goal(), x0, SurrogateSpec(0.02, 1.0, 10)).checks == ()
+
+
+def test_margin_jacobian_carries_the_candidate_checks_and_their_central_differences():
+    # the checks' gradients that the refinement projects its ascent direction with
+    _, base = _tiny_problem()
+    names = ("model.actuator.linkage.C", "model.actuator.linkage.stroke", "model.lc2", "controller.R")
+    par = Parametrization(base.parametrization.candidate,
+                          tuple(v for v in base.parametrization.variables if v.path in names))
+    prob = dataclasses.replace(base, parametrization=par)
+    # off the start, where every field sits at its reference and the "fields" check's terms tie
+    th = np.asarray(par.init(), dtype=float) + np.array([0.05, 0.1, -0.07, 0.03])
+    mj = evaluate_jacobian(prob, th)
+    assert mj.constraints.shape == (len(prob.checks),) and mj.constraint_gradient.shape == (len(prob.checks), 4)
+    g_of = jax.jit(lambda t: validity(prob, par.candidate_at(tuple(t[i] for i in range(4)))))
+    np.testing.assert_allclose(mj.constraints, np.asarray(g_of(th)), rtol=1e-12, atol=1e-15)
+    h = 1e-6
+    fd = np.stack([(np.asarray(g_of(th + h * e)) - np.asarray(g_of(th - h * e))) / (2 * h) for e in np.eye(4)], axis=1)
+    wr = prob.checks.index("working_range")
+    assert np.abs(fd[wr]).max() > 1e-3  # the stroke and the mount move the working range
+    np.testing.assert_allclose(mj.constraint_gradient, fd, rtol=1e-5, atol=1e-7)

@@ -30,7 +30,7 @@ import numpy as np
 
 from jaxacrobot.tune.objective import Problem, surrogate
 
-__all__ = ["MarginJacobian", "margin_jacobian_fn", "normalized_ascent"]
+__all__ = ["MarginJacobian", "margin_jacobian_fn", "normalized_ascent", "constrained_direction", "design_constraints"]
 
 
 class MarginJacobian(NamedTuple):
@@ -43,6 +43,11 @@ class MarginJacobian(NamedTuple):
         gain_gradient: (d,) its gradient in ``theta``.
         diverged: (N,) bool, frozen by the surrogate's box.
         ok: the synthesis succeeded.
+        constraints: (n_c,) the constraints ``g <= 0`` that depend on the design alone: the gain
+            bound, the robust-stability constraint and the candidate checks, in
+            :func:`~jaxacrobot.tune.objective.constraint_names` order (a minimized variable's
+            coverage left out).
+        constraint_gradient: (n_c, d) their gradients in ``theta``.
     """
 
     margin: np.ndarray
@@ -51,11 +56,14 @@ class MarginJacobian(NamedTuple):
     gain_gradient: np.ndarray
     diverged: np.ndarray
     ok: bool
+    constraints: np.ndarray
+    constraint_gradient: np.ndarray
 
 
 @functools.lru_cache(maxsize=16)
 def margin_jacobian_fn(problem: Problem) -> Callable:
-    """Jitted ``theta (d,) -> ((J (N, d), dgain (d,)), (margin, gain_norm, diverged, ok))``.
+    """Jitted ``theta (d,) -> ((J (N, d), dgain (d,), dg (n_c, d)), (margin, gain_norm, diverged, ok, g))``
+    (``g``: :attr:`MarginJacobian.constraints`).
 
     Forward mode: ``d`` tangents through the realization (the Riccati solve or the H-infinity
     synthesis) and the sharded surrogate simulation of the smooth-saturated plant
@@ -68,7 +76,8 @@ def margin_jacobian_fn(problem: Problem) -> Callable:
         theta = tuple(th[i] for i in range(len(par.variables)))
         sur = surrogate(problem, par.candidate_at(theta), T)
         m, gain = sur.margins, sur.gain_norm
-        return (m.margin, gain), (m.margin, gain, m.diverged, sur.ok)
+        g = design_constraints(problem, gain, sur.robust, sur.validity)
+        return (m.margin, gain, g), (m.margin, gain, m.diverged, sur.ok, g)
 
     return jax.jit(jax.jacfwd(f, has_aux=True))
 
@@ -76,8 +85,50 @@ def margin_jacobian_fn(problem: Problem) -> Callable:
 def evaluate_jacobian(problem: Problem, theta, fn: Callable | None = None) -> MarginJacobian:
     """:class:`MarginJacobian` at ``theta`` (``fn``: a compiled :func:`margin_jacobian_fn`)."""
     fn = margin_jacobian_fn(problem) if fn is None else fn
-    (J, dg), (m, g, div, ok) = fn(np.asarray(theta, dtype=np.float64))
-    return MarginJacobian(np.asarray(m), np.asarray(J), float(g), np.asarray(dg), np.asarray(div), bool(ok))
+    (J, dgain, dg), (m, gain, div, ok, g) = fn(np.asarray(theta, dtype=np.float64))
+    return MarginJacobian(np.asarray(m), np.asarray(J), float(gain), np.asarray(dgain), np.asarray(div), bool(ok),
+                          np.asarray(g), np.asarray(dg).reshape(np.shape(g) + np.shape(dgain)))
+
+
+def design_constraints(problem: Problem, gain_norm, robust, validity):
+    """The problem's constraints that depend on the design alone (:attr:`MarginJacobian.constraints`)."""
+    gs = []
+    if problem.constraint.gain_norm_max is not None:
+        gs.append(gain_norm / problem.constraint.gain_norm_max - 1.0)
+    if problem.constraint.robust:
+        gs.append(robust)
+    if problem.checks:
+        gs += list(validity)
+    return jnp.stack(gs) if gs else jnp.zeros((0,), dtype=jnp.float64)
+
+
+def constrained_direction(u_dir: np.ndarray, mj: MarginJacobian, width: np.ndarray, active: float = 0.1) -> np.ndarray:
+    """The unit direction nearest ``u_dir`` that no active constraint's gradient climbs.
+
+    A constraint is active where ``g > -active`` (the gain bound: within 10 % of it). In the
+    box-normalized coordinates ``u`` the direction is projected onto the cone ``{v : n_j . v <= 0}``
+    of the active constraints' gradients ``n_j`` (Moreau: ``v = u - N^T lam``, ``lam >= 0`` the
+    non-negative least-squares fit of ``u`` by the ``n_j``), so to first order a step along it
+    keeps every active constraint from growing. Non-finite gradients are left out; ``u_dir``
+    itself is returned where nothing is active or the projection vanishes.
+    """
+    from scipy.optimize import nnls
+
+    g, dg = np.asarray(mj.constraints, dtype=float), np.asarray(mj.constraint_gradient, dtype=float)
+    if g.size == 0:
+        return u_dir
+    N = dg * width[None, :]
+    norms = np.linalg.norm(N, axis=1)
+    use = np.isfinite(g) & (g > -active) & np.all(np.isfinite(N), axis=1) & (norms > 0)
+    if not use.any():
+        return u_dir
+    N = N[use] / norms[use, None]
+    if np.all(N @ u_dir <= 0):
+        return u_dir
+    lam, _ = nnls(N.T, u_dir)
+    v = u_dir - N.T @ lam
+    nv = float(np.linalg.norm(v))
+    return v / nv if nv > 1e-9 else u_dir
 
 
 def normalized_ascent(mj: MarginJacobian, temperature: float, width: np.ndarray) -> tuple[np.ndarray, dict]:

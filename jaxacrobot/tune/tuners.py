@@ -25,7 +25,8 @@ afterwards. Methods:
   surrogate evaluation of the start costs at most :data:`SCREEN_COST` of ``t``, it **screens**
   (:func:`_screened`): the time of :data:`VERIFY` exact counts is kept; CMA-ES (standard
   settings, as ``cmaes``) on the surrogate's hard count (:func:`surrogate_scores`) for half the
-  rest; line searches on the surrogate from its best design along the normalized ascent (steps
+  rest (each population realized first: an infeasible candidate scores as its exact count would,
+  with no surrogate simulation, :meth:`_Run.screen`); line searches on the surrogate from its best design along the normalized ascent (steps
   ``sigma / 8 .. 2 sigma``, ``sigma`` CMA-ES's step size where it stopped); then the
   surrogate's best designs counted exactly, best first, while the budget allows. Otherwise:
   global phase, then gradient refinement. CMA-ES (as ``cmaes``) for
@@ -90,7 +91,7 @@ from jaxacrobot.roa.sweep import DEFAULT_DT, Criteria
 from jaxacrobot.tune.certified import certified_scores, surrogate_fn
 from jaxacrobot.tune.objective import Problem, constraint_names, evaluate
 from jaxacrobot.tune.optimize import OptimizerSpec, optimize, theta_of_row
-from jaxacrobot.tune.refine import evaluate_jacobian, margin_jacobian_fn, normalized_ascent
+from jaxacrobot.tune.refine import constrained_direction, evaluate_jacobian, margin_jacobian_fn, normalized_ascent
 from jaxacrobot.tune.verify import ExactCounts, constraint_excess, exact_counts, feasible_mask, realize_batch
 
 __all__ = ["METHODS", "STOCHASTIC", "ExactSetting", "Budget", "TunerResult", "run_method", "exact_scores",
@@ -829,17 +830,10 @@ def goal_direction(problem: Problem, ascent: np.ndarray) -> np.ndarray:
 
 
 def _constrained(problem: Problem, mj, u_dir: np.ndarray, width: np.ndarray) -> np.ndarray:
-    """The ascent direction with its component into an active gain bound removed (within 10 %)."""
-    gmax = problem.constraint.gain_norm_max
-    if gmax is None or mj.gain_norm < 0.9 * gmax:
-        return u_dir
-    n = mj.gain_gradient * width
-    nn = float(np.linalg.norm(n))
-    if not (nn > 0 and np.isfinite(nn)) or u_dir @ n <= 0:
-        return u_dir
-    v = u_dir - (u_dir @ n) / nn**2 * n
-    nv = float(np.linalg.norm(v))
-    return v / nv if nv > 0 else u_dir
+    """The ascent direction projected so that no active constraint (within 10 %: the gain bound,
+    robust stability, the candidate checks) grows along it to first order
+    (:func:`~jaxacrobot.tune.refine.constrained_direction`)."""
+    return constrained_direction(u_dir, mj, width)
 
 
 def cold_start() -> None:
