@@ -309,6 +309,26 @@ def test_tune_method_writes_its_result(tmp_path, capsys):
     assert "random" in capsys.readouterr().out
 
 
+def test_ranking_fidelity_compares_the_surrogate_with_exact_counts(tmp_path):
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(_CONFIG)
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    run = subprocess.run([sys.executable, "experiments/ranking_fidelity.py", "--config", str(cfg), "--candidates", "3",
+                          "--out", str(tmp_path / "out")], cwd=ROOT, env=env, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr[-3000:]
+    line = json.loads(run.stdout.strip().splitlines()[-1])
+    doc = json.loads((tmp_path / "out" / "tiny_spong.json").read_text())
+    assert line["designs"] == doc["designs"] == 4 and line["training_runs"] == 25
+    exact, sur = np.asarray(doc["counts"]["exact"]), np.asarray(doc["counts"]["surrogate"])
+    assert exact.shape == sur.shape == (4,) and np.all((exact >= 0) & (exact <= 25)) and np.all(sur >= 0)
+    assert doc["max_abs_diff"] == int(np.max(np.abs(exact - sur))) and doc["exact_best"] == exact.max()
+    assert doc["start"]["exact"] == exact[0] and -1.0 <= doc["spearman"] <= 1.0 or math.isnan(doc["spearman"])
+    # the start's exact count, as the library counts it
+    prob = _problem()
+    res = tuners.exact_counts(prob, np.zeros((1, 2)), GRID, Criteria(horizon_s=2.0), 0.005)
+    assert int(res.count[0]) == exact[0]
+
+
 def test_benchmark_smoke_run_writes_the_summary(tmp_path):
     cfg = tmp_path / "tiny.toml"
     cfg.write_text(_CONFIG)
