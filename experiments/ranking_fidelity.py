@@ -83,7 +83,8 @@ def main(argv=None) -> int:
     doc = {"experiment": "ranking_fidelity", "problem": name, "config": str(config.relative_to(ROOT))
            if config.is_relative_to(ROOT) else str(config), "seed": args.seed, "designs": len(thetas),
            "feasible_share_of_draws": round((len(thetas) - 1) / drawn, 4) if drawn else None,
-           "training_runs": int(problem.runs), "surrogate": {"dt": spec.surrogate.dt, "horizon_s": spec.surrogate.horizon_s},
+           "training_runs": int(problem.runs),
+           "surrogate": {"dt": spec.surrogate.dt, "horizon_s": spec.surrogate.horizon_s},
            "exact": {"dt": ex.dt, "horizon_s": ex.criteria.horizon_s},
            "spearman": round(float(spearmanr(exact, sur).statistic), 4), "max_abs_diff": int(diff.max()),
            "median_abs_diff": float(np.median(diff)),

@@ -23,18 +23,19 @@ afterwards. Methods:
   count. Where the global phase would fit fewer than :data:`SCREEN_GENERATIONS` exact CMA-ES
   generations (``GLOBAL_FRACTION * budget < SCREEN_GENERATIONS * popsize * t``) and a
   surrogate evaluation of the start costs at most :data:`SCREEN_COST` of ``t``, it **screens**
-  (:func:`_screened`): the time of :data:`VERIFY` exact counts is kept; CMA-ES (standard
-  settings, as ``cmaes``) on the surrogate's hard count (:func:`surrogate_scores`) for half the
-  rest (each population realized first: an infeasible candidate scores as its exact count would,
-  with no surrogate simulation, :meth:`_Run.screen`); line searches on the surrogate from its best design along the normalized ascent (steps
-  ``sigma / 8 .. 2 sigma``, ``sigma`` CMA-ES's step size where it stopped); then the
-  surrogate's best designs counted exactly, best first, while the budget allows. Otherwise:
-  global phase, then gradient refinement. CMA-ES (as ``cmaes``) for
-  :data:`GLOBAL_FRACTION` of the budget; then, from the best :data:`STARTS` distinct designs,
-  line searches along the per-initial-condition normalized ascent direction of the soft count
-  (:func:`~jaxacrobot.tune.refine.normalized_ascent`, temperature annealed 1 -> 0.25 over the
-  phase; under ``goal.kind = "minimize"`` plus a unit step down the minimized variable,
-  :func:`goal_direction`), geometric step lengths :data:`STEPS` of the unit box, the starts' steps together
+  (:func:`_screened`): the time of :data:`VERIFY` exact counts is kept; CMA-ES (standard settings,
+  as ``cmaes``) on the surrogate's hard count (:func:`surrogate_scores`) for half the rest (each
+  population realized first: an infeasible candidate scores as its exact count would, with no
+  surrogate simulation, :meth:`_Run.screen`); line searches on the surrogate from its best design
+  along the normalized ascent, projected off the active constraints (:func:`_constrained`; steps
+  ``sigma / 8 .. 2 sigma``, ``sigma`` CMA-ES's step size where it stopped); then the surrogate's
+  best designs counted exactly, best first, while the budget allows. Otherwise: global phase, then
+  gradient refinement. CMA-ES (as ``cmaes``) for :data:`GLOBAL_FRACTION` of the budget; then, from
+  the best :data:`STARTS` distinct designs, line searches along the per-initial-condition normalized
+  ascent direction of the soft count (:func:`~jaxacrobot.tune.refine.normalized_ascent`, projected
+  off the active constraints, temperature annealed 1 -> 0.25 over the phase; under ``goal.kind =
+  "minimize"`` plus a unit step down the minimized variable, :func:`goal_direction`), geometric step
+  lengths :data:`STEPS` of the unit box, the starts' steps together
   counted exactly in one population of CMA-ES's size (so no new program compiles); a start moves to
   its best candidate if it improves (its step scale doubles when the longest step won), else
   its step scale halves. The design reported is the best exact training count of the whole
