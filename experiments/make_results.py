@@ -94,6 +94,9 @@ def main(argv=None) -> int:
         print("$ python experiments/surrogate_fidelity.py", flush=True)
         subprocess.run([sys.executable, str(ROOT / "experiments" / "surrogate_fidelity.py")], cwd=ROOT, check=True,
                        env={**os.environ, "JAXACROBOT_FINGERPRINT": "1"})
+        print("$ python experiments/ranking_fidelity.py --problem codesign_robot", flush=True)
+        subprocess.run([sys.executable, str(ROOT / "experiments" / "ranking_fidelity.py"), "--problem",
+                        "codesign_robot"], cwd=ROOT, check=True, env={**os.environ, "JAXACROBOT_FINGERPRINT": "1"})
     if "tune" in stages:
         for cfg in chosen(tune_configs()):
             run("tune", cfg, RESULTS / cfg.stem)
