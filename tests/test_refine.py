@@ -10,7 +10,7 @@ from jaxacrobot.tune.refine import MarginJacobian, constrained_direction
 def _mj(g, dg):
     g, dg = np.asarray(g, dtype=float), np.asarray(dg, dtype=float)
     d = dg.shape[1]
-    return MarginJacobian(np.zeros(1), np.zeros((1, d)), 1.0, np.zeros(d), np.zeros(1, dtype=bool), True, g, dg)
+    return MarginJacobian(np.zeros(1), np.zeros((1, d)), np.zeros(1, dtype=bool), True, g, dg)
 
 
 def test_nothing_active_leaves_the_direction():

@@ -509,14 +509,15 @@ def direct_gain_norm(controller) -> Array:
 
 def constraint_values(problem: Problem, gain_norm, robust=None, validity=None, soft=None) -> Array:
     """``g`` (:func:`constraint_names` order, ``<= 0`` feasible): the gain bound's ``|K| / max - 1``,
-    the robust-stability constraint's ``robust``, ``goal.coverage - soft`` of a minimized variable,
-    the candidate checks' ``validity``."""
+    the robust-stability constraint's ``robust``, ``goal.coverage - soft`` of a minimized variable
+    (left out when ``soft`` is None: the constraints of the design alone), the candidate checks'
+    ``validity``."""
     gs = []
     if problem.constraint.gain_norm_max is not None:
         gs.append(gain_norm / problem.constraint.gain_norm_max - 1.0)
     if problem.constraint.robust:
         gs.append(robust)
-    if problem.goal.kind == "minimize":
+    if problem.goal.kind == "minimize" and soft is not None:
         gs.append(problem.goal.coverage - soft)
     if problem.checks:
         gs += list(validity)

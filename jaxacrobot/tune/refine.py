@@ -28,9 +28,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxacrobot.tune.objective import Problem, surrogate
+from jaxacrobot.tune.objective import Problem, constraint_values, surrogate
 
-__all__ = ["MarginJacobian", "margin_jacobian_fn", "normalized_ascent", "constrained_direction", "design_constraints"]
+__all__ = ["MarginJacobian", "margin_jacobian_fn", "normalized_ascent", "constrained_direction"]
 
 
 class MarginJacobian(NamedTuple):
@@ -39,21 +39,17 @@ class MarginJacobian(NamedTuple):
     Attributes:
         margin: (N,) surrogate margins (> 0: at rest), every set point's grid in turn.
         jacobian: (N, d) ``d margin_i / d theta_j``.
-        gain_norm: ``||direct gain||_2``.
-        gain_gradient: (d,) its gradient in ``theta``.
         diverged: (N,) bool, frozen by the surrogate's box.
         ok: the synthesis succeeded.
         constraints: (n_c,) the constraints ``g <= 0`` that depend on the design alone: the gain
             bound, the robust-stability constraint and the candidate checks, in
             :func:`~jaxacrobot.tune.objective.constraint_names` order (a minimized variable's
-            coverage left out).
+            coverage left out; :func:`~jaxacrobot.tune.objective.constraint_values` without ``soft``).
         constraint_gradient: (n_c, d) their gradients in ``theta``.
     """
 
     margin: np.ndarray
     jacobian: np.ndarray
-    gain_norm: float
-    gain_gradient: np.ndarray
     diverged: np.ndarray
     ok: bool
     constraints: np.ndarray
@@ -62,7 +58,7 @@ class MarginJacobian(NamedTuple):
 
 @functools.lru_cache(maxsize=16)
 def margin_jacobian_fn(problem: Problem) -> Callable:
-    """Jitted ``theta (d,) -> ((J (N, d), dgain (d,), dg (n_c, d)), (margin, gain_norm, diverged, ok, g))``
+    """Jitted ``theta (d,) -> ((J (N, d), dg (n_c, d)), (margin, diverged, ok, g))``
     (``g``: :attr:`MarginJacobian.constraints`).
 
     Forward mode: ``d`` tangents through the realization (the Riccati solve or the H-infinity
@@ -75,9 +71,9 @@ def margin_jacobian_fn(problem: Problem) -> Callable:
     def f(th):
         theta = tuple(th[i] for i in range(len(par.variables)))
         sur = surrogate(problem, par.candidate_at(theta), T)
-        m, gain = sur.margins, sur.gain_norm
-        g = design_constraints(problem, gain, sur.robust, sur.validity)
-        return (m.margin, gain, g), (m.margin, gain, m.diverged, sur.ok, g)
+        m = sur.margins
+        g = constraint_values(problem, sur.gain_norm, sur.robust, sur.validity)
+        return (m.margin, g), (m.margin, m.diverged, sur.ok, g)
 
     return jax.jit(jax.jacfwd(f, has_aux=True))
 
@@ -85,21 +81,9 @@ def margin_jacobian_fn(problem: Problem) -> Callable:
 def evaluate_jacobian(problem: Problem, theta, fn: Callable | None = None) -> MarginJacobian:
     """:class:`MarginJacobian` at ``theta`` (``fn``: a compiled :func:`margin_jacobian_fn`)."""
     fn = margin_jacobian_fn(problem) if fn is None else fn
-    (J, dgain, dg), (m, gain, div, ok, g) = fn(np.asarray(theta, dtype=np.float64))
-    return MarginJacobian(np.asarray(m), np.asarray(J), float(gain), np.asarray(dgain), np.asarray(div), bool(ok),
-                          np.asarray(g), np.asarray(dg).reshape(np.shape(g) + np.shape(dgain)))
-
-
-def design_constraints(problem: Problem, gain_norm, robust, validity):
-    """The problem's constraints that depend on the design alone (:attr:`MarginJacobian.constraints`)."""
-    gs = []
-    if problem.constraint.gain_norm_max is not None:
-        gs.append(gain_norm / problem.constraint.gain_norm_max - 1.0)
-    if problem.constraint.robust:
-        gs.append(robust)
-    if problem.checks:
-        gs += list(validity)
-    return jnp.stack(gs) if gs else jnp.zeros((0,), dtype=jnp.float64)
+    (J, dg), (m, div, ok, g) = fn(np.asarray(theta, dtype=np.float64))
+    return MarginJacobian(np.asarray(m), np.asarray(J), np.asarray(div), bool(ok), np.asarray(g),
+                          np.asarray(dg).reshape(np.shape(g) + np.shape(J)[1:]))
 
 
 def constrained_direction(u_dir: np.ndarray, mj: MarginJacobian, width: np.ndarray, active: float = 0.1) -> np.ndarray:

@@ -27,15 +27,16 @@ afterwards. Methods:
   as ``cmaes``) on the surrogate's hard count (:func:`surrogate_scores`) for half the rest (each
   population realized first: an infeasible candidate scores as its exact count would, with no
   surrogate simulation, :meth:`_Run.screen`); line searches on the surrogate from its best design
-  along the normalized ascent, projected off the active constraints (:func:`_constrained`; steps
-  ``sigma / 8 .. 2 sigma``, ``sigma`` CMA-ES's step size where it stopped); then the surrogate's
-  best designs counted exactly, best first, while the budget allows. Otherwise: global phase, then
-  gradient refinement. CMA-ES (as ``cmaes``) for :data:`GLOBAL_FRACTION` of the budget; then, from
-  the best :data:`STARTS` distinct designs, line searches along the per-initial-condition normalized
-  ascent direction of the soft count (:func:`~jaxacrobot.tune.refine.normalized_ascent`, projected
-  off the active constraints, temperature annealed 1 -> 0.25 over the phase; under ``goal.kind =
-  "minimize"`` plus a unit step down the minimized variable, :func:`goal_direction`), geometric step
-  lengths :data:`STEPS` of the unit box, the starts' steps together
+  along the normalized ascent, projected off the active constraints
+  (:func:`~jaxacrobot.tune.refine.constrained_direction`; steps ``sigma / 8 .. 2 sigma``, ``sigma``
+  CMA-ES's step size where it stopped); then the surrogate's best designs counted exactly, best
+  first, while the budget allows. Otherwise: global phase, then gradient refinement. CMA-ES (as
+  ``cmaes``) for :data:`GLOBAL_FRACTION` of the budget; then, from the best :data:`STARTS` distinct
+  designs, line searches along the per-initial-condition normalized ascent direction of the soft
+  count (:func:`~jaxacrobot.tune.refine.normalized_ascent`, projected off the active constraints,
+  temperature annealed 1 -> 0.25 over the phase; under ``goal.kind = "minimize"`` plus a unit step
+  down the minimized variable, :func:`goal_direction`), geometric step lengths :data:`STEPS` of the
+  unit box, the starts' steps together
   counted exactly in one population of CMA-ES's size (so no new program compiles); a start moves to
   its best candidate if it improves (its step scale doubles when the longest step won), else
   its step scale halves. The design reported is the best exact training count of the whole
@@ -96,6 +97,7 @@ from jaxacrobot.tune.refine import constrained_direction, evaluate_jacobian, mar
 from jaxacrobot.tune.verify import ExactCounts, constraint_excess, exact_counts, feasible_mask, realize_batch
 
 __all__ = ["METHODS", "STOCHASTIC", "ExactSetting", "Budget", "TunerResult", "run_method", "exact_scores",
+           "infeasible_scores",
            "POPULATION", "GLOBAL_FRACTION", "STARTS", "STEPS", "SCREEN_GENERATIONS", "SCREEN_COST", "VERIFY",
            "compile_seconds", "cold_start", "goal_direction", "popsize", "surrogate_scores", "BAND_FRACTION"]
 
@@ -272,12 +274,18 @@ class TunerResult:
     info: dict
 
 
+def infeasible_scores(problem: Problem, ok, gain_norm, robust, violation) -> np.ndarray:
+    """(D,) the score of each candidate were it infeasible, ``-(1 + excess)``
+    (:func:`~jaxacrobot.tune.verify.constraint_excess`): below every feasible score."""
+    return -(1.0 + constraint_excess(problem, ok, gain_norm, robust, violation))
+
+
 def exact_scores(problem: Problem, res) -> np.ndarray:
     """(D,) the exact score of each candidate (larger is better; see the module docstring) from
     its :class:`~jaxacrobot.tune.verify.ExactCounts`, or for ``goal.kind = "certified"`` its
     :class:`~jaxacrobot.tune.certified.CertifiedScores`."""
     robust = res.robust if res.robust is not None else np.full(res.ok.shape, np.nan)
-    infeasible = -(1.0 + constraint_excess(problem, res.ok, res.gain_norm, robust, res.violation))
+    infeasible = infeasible_scores(problem, res.ok, res.gain_norm, robust, res.violation)
     if problem.goal.kind == "certified":
         score = np.nan_to_num(res.fraction)
     elif problem.goal.kind == "minimize":
@@ -402,7 +410,7 @@ class _Run:
         rb = realize_batch(self.problem, thetas)
         self.budget.spent(("realize", n), t0)
         keep = feasible_mask(self.problem, rb.ok, rb.gain_norm, rb.robust)
-        out = -(1.0 + constraint_excess(self.problem, rb.ok, rb.gain_norm, rb.robust, rb.violation))
+        out = infeasible_scores(self.problem, rb.ok, rb.gain_norm, rb.robust, rb.violation)
         c = self.budget.counts
         c["candidates"] += n
         c["infeasible"] += int((~keep).sum())
@@ -653,8 +661,8 @@ def _recommended(run: _Run, seed: int, gradient: bool) -> dict:
                 run.budget.spent("gradient", t0)
                 run.budget.counts["surrogate_simulations"] += 1
                 run.budget.counts["gradient_evaluations"] += 1
-                u_dir = _constrained(problem, mj, goal_direction(problem, normalized_ascent(mj, T, run.width)[0]),
-                                     run.width)
+                u_dir = constrained_direction(goal_direction(problem, normalized_ascent(mj, T, run.width)[0]), mj,
+                                              run.width)
             else:
                 v = rng.standard_normal(d)
                 u_dir = v / np.linalg.norm(v)
@@ -718,7 +726,7 @@ def _screened(run: _Run, rng: np.random.Generator, t_exact: float, jac_future) -
             run.budget.spent("gradient", t0)
             run.budget.counts["surrogate_simulations"] += 1
             run.budget.counts["gradient_evaluations"] += 1
-            u_dir = _constrained(problem, mj, normalized_ascent(mj, T, run.width)[0], run.width)
+            u_dir = constrained_direction(normalized_ascent(mj, T, run.width)[0], mj, run.width)
         else:
             v = rng.standard_normal(d)
             u_dir = v / np.linalg.norm(v)
@@ -828,13 +836,6 @@ def goal_direction(problem: Problem, ascent: np.ndarray) -> np.ndarray:
     v = ascent + down
     n = float(np.linalg.norm(v))
     return v / n if n > 0 else down
-
-
-def _constrained(problem: Problem, mj, u_dir: np.ndarray, width: np.ndarray) -> np.ndarray:
-    """The ascent direction projected so that no active constraint (within 10 %: the gain bound,
-    robust stability, the candidate checks) grows along it to first order
-    (:func:`~jaxacrobot.tune.refine.constrained_direction`)."""
-    return constrained_direction(u_dir, mj, width)
 
 
 def cold_start() -> None:
